@@ -1,3 +1,18 @@
-"""lerobot-vital: inference-time steering of LeRobot diffusion policies with vision and touch (ViTaL)."""
+"""lerobot-vital: inference-time steering of LeRobot diffusion policies with vision and touch (ViTaL).
+
+Importing the package registers its LeRobot extensions: the ``vital_steered`` policy config, the
+``vital_sim`` env config and the reward model configs. Heavy modules load on first use.
+"""
+
+from lerobot_vital.policies.vital_steered.configuration_vital_steered import VitalSteeredConfig
 
 __version__ = "0.1.0"
+__all__ = ["VitalSteeredConfig", "VitalSteeredPolicy"]
+
+
+def __getattr__(name: str):
+    if name == "VitalSteeredPolicy":
+        from lerobot_vital.policies.vital_steered.modeling_vital_steered import VitalSteeredPolicy
+
+        return VitalSteeredPolicy
+    raise AttributeError(f"module 'lerobot_vital' has no attribute {name!r}")

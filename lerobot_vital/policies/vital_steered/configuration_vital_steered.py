@@ -1,0 +1,133 @@
+"""Configuration of the ViTaL steered policy."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from lerobot.configs.policies import PreTrainedConfig
+from lerobot.configs.types import NormalizationMode
+from lerobot.optim.optimizers import AdamWConfig
+
+from lerobot_vital.steering.steerer import MODES, TACTILE_MODES, VISUAL_MODES
+
+
+@PreTrainedConfig.register_subclass("vital_steered")
+@dataclass
+class VitalSteeredConfig(PreTrainedConfig):
+    """Inference-time steering of a frozen LeRobot diffusion policy with a visuo-tactile world model.
+
+    Inputs: whatever the base diffusion policy consumes (its cameras and ``observation.state``, normalised
+    by the base policy's own preprocessor) plus, for the world model, the tactile image key it was trained
+    on (e.g. ``observation.images.gelsight``). Output: ``action`` chunks of the base policy's
+    ``n_action_steps``, in the base policy's normalised space (the base postprocessor unnormalises them).
+    The base policy's weights are never changed.
+
+    Args:
+        base_policy_path: Local directory or Hub id of a policy trained with
+            ``lerobot-train --policy.type=diffusion`` (with its saved processors). Required.
+        base_policy_revision: Hub revision of the base policy.
+        world_model_path: Directory or Hub id of a ``lerobot-vital-train-world-model`` checkpoint. Needed by
+            every mode except ``base``.
+        visual_verifier_path: Directory, Hub id or spec of a visual verifier (see
+            ``lerobot_vital.verifiers.load_visual_verifier``). Needed by the visual modes; optional in the
+            tactile modes, where it only drives phase switches on the real frame.
+        tactile_verifier_path: Directory, Hub id or spec of a tactile verifier. Needed by the tactile modes.
+        phase_plan_path: YAML phase plan (``configs/phase_plans/*.yaml``). Without it every instruction is
+            one phase whose visual objective is the instruction itself (tactile modes need a plan).
+        mode: One of ``base``, ``visual_lookahead``, ``tactile_sampling``, ``tactile_guidance``,
+            ``naive_fusion``, ``vital`` (the paper's Sec. 5.1/5.3 methods).
+        num_candidates: N action chunks sampled in one batch (ignored by ``base`` and ``tactile_guidance``).
+        lookahead_horizon: H, the visual lookahead in env steps; a multiple of the base policy's
+            ``n_action_steps`` (h). 8 and 16 are the paper's visual lookahead baselines.
+        edit_steps: K, how many of the last DDIM inference steps the tactile edit re-runs.
+        guidance_scale: lambda, the scale of the unit-normalised tactile gradient.
+        phase_threshold: visual reward in [0, 1] that advances a phase whose plan gives no explicit rule.
+        verifier_camera: camera whose imagined final frame the visual verifier scores.
+        num_inference_steps: DDIM steps for the base sampler and the edit schedule; None keeps the base
+            policy's own setting.
+        seed: seed of the steering noise, re-applied on ``reset()`` so episodes are reproducible; None draws
+            from torch's global generator.
+        trace_path: JSON-lines file receiving one record per steering step (chosen candidate, rewards,
+            phase, timing). Records are also kept in ``policy.trace``.
+    """
+
+    base_policy_path: str | None = None
+    base_policy_revision: str | None = None
+    world_model_path: str | None = None
+    visual_verifier_path: str | None = None
+    tactile_verifier_path: str | None = None
+    phase_plan_path: str | None = None
+
+    mode: str = "vital"
+    num_candidates: int = 10
+    lookahead_horizon: int = 16
+    edit_steps: int = 4
+    guidance_scale: float = 10.0
+    phase_threshold: float = 0.7
+    verifier_camera: str = "observation.images.front"
+    num_inference_steps: int | None = None
+
+    seed: int | None = 0
+    trace_path: str | None = None
+
+    # Unused by the wrapper (the base policy's processors do the normalisation); kept for LeRobot's API.
+    normalization_mapping: dict[str, NormalizationMode] = field(
+        default_factory=lambda: {
+            "VISUAL": NormalizationMode.MEAN_STD,
+            "STATE": NormalizationMode.MIN_MAX,
+            "ACTION": NormalizationMode.MIN_MAX,
+        }
+    )
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.mode not in MODES:
+            raise ValueError(f"policy.mode={self.mode!r} is not one of {list(MODES)}")
+        if self.num_candidates < 1:
+            raise ValueError(f"policy.num_candidates must be >= 1, got {self.num_candidates}")
+        if self.edit_steps < 0:
+            raise ValueError(f"policy.edit_steps must be >= 0, got {self.edit_steps}")
+        if self.guidance_scale < 0:
+            raise ValueError(f"policy.guidance_scale must be >= 0, got {self.guidance_scale}")
+        if self.lookahead_horizon < 1:
+            raise ValueError(f"policy.lookahead_horizon must be >= 1, got {self.lookahead_horizon}")
+        if not 0.0 <= self.phase_threshold <= 1.0:
+            raise ValueError(f"policy.phase_threshold must be in [0, 1], got {self.phase_threshold}")
+
+    @property
+    def needs_world_model(self) -> bool:
+        return self.mode != "base"
+
+    @property
+    def needs_visual_verifier(self) -> bool:
+        return self.mode in VISUAL_MODES
+
+    @property
+    def needs_tactile_verifier(self) -> bool:
+        return self.mode in TACTILE_MODES
+
+    # --- LeRobot's PreTrainedConfig API (nothing here is trained) ---------------------------------
+    def get_optimizer_preset(self) -> AdamWConfig:
+        return AdamWConfig(lr=1e-4)
+
+    def get_scheduler_preset(self) -> None:
+        return None
+
+    def validate_features(self) -> None:
+        if self.input_features and self.verifier_camera not in self.input_features and self.image_features:
+            raise ValueError(
+                f"policy.verifier_camera={self.verifier_camera!r} is not an input feature; available: "
+                f"{sorted(self.image_features)}"
+            )
+
+    @property
+    def observation_delta_indices(self) -> None:
+        return None
+
+    @property
+    def action_delta_indices(self) -> None:
+        return None
+
+    @property
+    def reward_delta_indices(self) -> None:
+        return None

@@ -1,0 +1,257 @@
+"""One steering step for every mode: candidates -> world model -> verifiers -> selection -> editing.
+
+All the paper's methods share this code path and differ only in which stages run:
+
+============== ============ ================= ================= =============================
+mode           candidates   visual stage      tactile stage     choice
+============== ============ ================= ================= =============================
+base           1            -                 -                 the base sample
+visual_look.   N            score at H        -                 argmax visual
+tactile_samp.  N            -                 reward at h       argmax tactile
+tactile_guid.  1            -                 guided, all steps the guided sample
+naive_fusion   N            score at H        reward at h       argmax of the min-max sum
+vital          N            score at H        edit last K steps argmax visual, then edited
+============== ============ ================= ================= =============================
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import torch
+from torch import Tensor
+
+from .codec import PolicyCodec
+from .editing import edit_actions, guided_denoise, make_edit_scheduler
+from .interfaces import STATE_KEY, Latents, LatentWorldModel, TactileVerifier, VisualVerifier
+from .sampling import DiffusionSampler, gather_candidates, normalize_across_candidates, select_best
+from .timing import StageTimer
+
+MODES = ("base", "visual_lookahead", "tactile_sampling", "tactile_guidance", "naive_fusion", "vital")
+VISUAL_MODES = ("visual_lookahead", "naive_fusion", "vital")
+TACTILE_MODES = ("tactile_sampling", "tactile_guidance", "naive_fusion", "vital")
+
+
+@dataclass
+class SteeringResult:
+    """Output of one steering step for B environments."""
+
+    actions: Tensor  # (B, n_action_steps, A) normalised, ready for the base postprocessor
+    chosen: list[int]  # index of the chosen candidate per env
+    visual_scores: Tensor | None = None  # (B, N) in [0, 1]
+    tactile_rewards: Tensor | None = None  # (B, N) cosines at horizon h
+    edit_rewards: list[float] = field(default_factory=list)  # tactile reward of x0 at each guided step
+    timing_ms: dict[str, float] = field(default_factory=dict)
+
+    def best_visual(self) -> list[float | None]:
+        if self.visual_scores is None:
+            return [None] * len(self.chosen)
+        return [float(self.visual_scores[b, i]) for b, i in enumerate(self.chosen)]
+
+
+def tactile_reward(verifier: TactileVerifier, latent: Tensor, texts: Sequence[str]) -> Tensor:
+    """Cosine of each row's tactile embedding with its own phrase. latent (M, P, D), len(texts) == M."""
+    emb = verifier.embed_tactile(latent)  # (M, E)
+    table = {t: verifier.embed_text(t) for t in dict.fromkeys(texts)}
+    txt = torch.stack([table[t] for t in texts]).to(device=emb.device, dtype=emb.dtype)
+    return torch.nn.functional.cosine_similarity(emb, txt, dim=-1)
+
+
+def _repeat(latents: Latents, n: int) -> Latents:
+    return {k: v.repeat_interleave(n, dim=0) for k, v in latents.items()}
+
+
+class Steerer:
+    """Runs a steering mode over a frozen diffusion policy. Holds no LeRobot I/O and no episode state."""
+
+    def __init__(
+        self,
+        sampler: DiffusionSampler,
+        codec: PolicyCodec,
+        mode: str = "vital",
+        world_model: LatentWorldModel | None = None,
+        visual_verifier: VisualVerifier | None = None,
+        tactile_verifier: TactileVerifier | None = None,
+        num_candidates: int = 10,
+        lookahead_horizon: int = 16,
+        edit_steps: int = 4,
+        guidance_scale: float = 10.0,
+        verifier_camera: str = "observation.images.front",
+    ) -> None:
+        if mode not in MODES:
+            raise ValueError(f"mode={mode!r} is not one of {MODES}")
+        self.sampler, self.codec, self.mode = sampler, codec, mode
+        self.world_model, self.visual_verifier, self.tactile_verifier = (
+            world_model,
+            visual_verifier,
+            tactile_verifier,
+        )
+        self.num_candidates = 1 if mode in ("base", "tactile_guidance") else num_candidates
+        self.lookahead_horizon = lookahead_horizon
+        self.edit_steps = edit_steps
+        self.guidance_scale = guidance_scale
+        self.verifier_camera = verifier_camera
+        self.h = sampler.n_action_steps
+        self.scheduler = make_edit_scheduler(
+            dict(sampler.model.noise_scheduler.config), sampler.num_inference_steps
+        )
+
+    # ----------------------------------------------------------------------------------------------
+    def _unet_fn(self, global_cond: Tensor):
+        return lambda x, t: self.sampler.unet(x, t, global_cond)
+
+    def _tactile_reward_fn(self, latents: Latents, texts: Sequence[str]):
+        """r(x0) = R_tau(world_model.step(z_t, unnormalise(executed(x0)))[tactile]); differentiable in x0."""
+        wm, key = self.world_model, self.world_model.tactile_key
+
+        def reward_fn(x0: Tensor) -> Tensor:
+            z = {k: v.clone() for k, v in latents.items()}  # normal tensors, usable under autograd
+            raw = self.codec.unnormalize_action(self.sampler.executed(x0))
+            z_next = wm.step(z, raw)
+            return tactile_reward(self.tactile_verifier, z_next[key], texts)
+
+        return reward_fn
+
+    def _score_visual(self, latents: Latents, texts: Sequence[str], n: int) -> Tensor:
+        """Decode the verifier camera of (B * n) imagined latents and score n candidates per env."""
+        frames = self.world_model.decode(latents, keys=[self.verifier_camera])[self.verifier_camera]
+        scores = [
+            self.visual_verifier.score(frames[b * n : (b + 1) * n], text) for b, text in enumerate(texts)
+        ]
+        return torch.stack(scores).float()  # (B, n)
+
+    def _imagine(
+        self,
+        history: dict[str, Tensor],
+        latents: Latents,
+        global_cond: Tensor,
+        noise: Tensor,
+        num_chunks: int,
+        timer: StageTimer,
+        generator: torch.Generator | None,
+    ) -> tuple[Tensor, list[Latents]]:
+        """Sample N candidates and interleave world model and policy for ``num_chunks`` chunks.
+
+        history: key -> (B, n_obs, ...) normalised; latents: encoded real obs (B, ...).
+        Returns the first sampled horizons (B * N, T, A) and the imagined latents after each chunk.
+        """
+        n = self.num_candidates
+        with timer.stage("sampling"):
+            first = self.sampler.sample(global_cond.repeat_interleave(n, dim=0), noise)
+        if self.world_model is None:
+            return first, []
+        with timer.stage("interleaving"):
+            z = _repeat(latents, n)
+            hist = {k: v.repeat_interleave(n, dim=0) for k, v in history.items()}
+            imagined, sample = [], first
+            for j in range(num_chunks):
+                if j > 0:
+                    decoded = self.world_model.decode(z, keys=self.sampler.image_keys)
+                    obs = self.codec.normalize({**decoded, STATE_KEY: z[STATE_KEY]})
+                    hist = {k: torch.cat([hist[k][:, 1:], obs[k].unsqueeze(1)], dim=1) for k in hist}
+                    cond = self.sampler.global_cond(hist)
+                    fresh = self.sampler.randn(noise.shape[0], generator, noise.device, noise.dtype)
+                    sample = self.sampler.sample(cond, fresh)
+                z = self.world_model.step(z, self.codec.unnormalize_action(self.sampler.executed(sample)))
+                imagined.append(z)
+        return first, imagined
+
+    # ----------------------------------------------------------------------------------------------
+    @torch.no_grad()
+    def __call__(
+        self,
+        history: dict[str, Tensor],
+        raw_observation: dict[str, Tensor] | None,
+        visual_texts: Sequence[str],
+        tactile_texts: Sequence[str],
+        generator: torch.Generator | None = None,
+        noise: Tensor | None = None,
+    ) -> SteeringResult:
+        """One steering step.
+
+        history: normalised policy inputs key -> (B, n_obs_steps, ...); raw_observation: the current raw
+        observation for the world model (images in [0, 1], tactile possibly a window, raw state);
+        noise: optional (B * N, T, A) initial noise (otherwise drawn from ``generator``).
+        """
+        timer = StageTimer(next(iter(history.values())).device)
+        with timer.stage("total"):
+            result = self._run(history, raw_observation, visual_texts, tactile_texts, generator, noise, timer)
+        result.timing_ms = timer.as_ms()
+        return result
+
+    def _run(self, history, raw_observation, visual_texts, tactile_texts, generator, noise, timer):
+        ref = history[STATE_KEY]
+        batch, n, mode = ref.shape[0], self.num_candidates, self.mode
+        if noise is None:
+            noise = self.sampler.randn(batch * n, generator, ref.device, ref.dtype)
+        global_cond = self.sampler.global_cond(history)
+        sel = self.sampler.executed
+
+        if mode == "base":
+            with timer.stage("sampling"):
+                actions = self.sampler.sample(global_cond, noise)
+            return SteeringResult(actions=sel(actions), chosen=[0] * batch)
+
+        with timer.stage("encode"):
+            latents = self.world_model.encode(raw_observation)
+
+        if mode == "tactile_guidance":
+            with timer.stage("tactile_verification"):
+                reward_fn = self._tactile_reward_fn(latents, tactile_texts)
+                actions, rewards = guided_denoise(
+                    self.scheduler,
+                    self._unet_fn(global_cond),
+                    noise * self.scheduler.init_noise_sigma,
+                    self.scheduler.timesteps,
+                    reward_fn,
+                    self.guidance_scale,
+                )
+            return SteeringResult(actions=sel(actions), chosen=[0] * batch, edit_rewards=rewards)
+
+        num_chunks = self.lookahead_horizon // self.h if mode in VISUAL_MODES else 1
+        first, imagined = self._imagine(history, latents, global_cond, noise, num_chunks, timer, generator)
+
+        visual_scores = tactile_scores = None
+        if mode in VISUAL_MODES:
+            with timer.stage("visual_verification"):
+                visual_scores = self._score_visual(imagined[-1], visual_texts, n)
+        if mode in ("tactile_sampling", "naive_fusion"):
+            with timer.stage("tactile_verification"):
+                texts = [t for t in tactile_texts for _ in range(n)]
+                lat = imagined[0][self.world_model.tactile_key]
+                tactile_scores = tactile_reward(self.tactile_verifier, lat, texts).view(batch, n)
+
+        if mode == "visual_lookahead" or mode == "vital":
+            scores = visual_scores
+        elif mode == "tactile_sampling":
+            scores = tactile_scores
+        else:  # naive_fusion
+            scores = normalize_across_candidates(visual_scores) + normalize_across_candidates(tactile_scores)
+        best = select_best(scores)
+        anchor = gather_candidates(first, best, n)  # (B, T, A)
+        result = SteeringResult(
+            actions=sel(anchor),
+            chosen=best.tolist(),
+            visual_scores=visual_scores,
+            tactile_rewards=tactile_scores,
+        )
+        if mode == "vital":
+            with timer.stage("tactile_verification"):
+                edit_noise = torch.randn(
+                    anchor.shape,
+                    generator=generator,
+                    dtype=anchor.dtype,
+                    device=generator.device if generator is not None else anchor.device,
+                ).to(anchor.device)
+                edited, rewards = edit_actions(
+                    self.scheduler,
+                    self._unet_fn(global_cond),
+                    anchor,
+                    self.edit_steps,
+                    edit_noise,
+                    self._tactile_reward_fn(latents, tactile_texts),
+                    self.guidance_scale,
+                )
+            result.actions, result.edit_rewards = sel(edited), rewards
+        return result

@@ -1,0 +1,224 @@
+import json
+import subprocess
+import sys
+
+import pytest
+import torch
+from toys import (
+    FRONT,
+    GEL,
+    IMAGE_SIZE,
+    STATE_DIM,
+    WRIST,
+    ToyTactileVerifier,
+    ToyVisualVerifier,
+    ToyWorldModel,
+)
+
+from lerobot_vital import VitalSteeredConfig, VitalSteeredPolicy
+from lerobot_vital.steering.phases import load_phase_plans
+
+PLAN = "configs/phase_plans/pipette.yaml"
+TASK = "transfer the liquid to the yellow cup and return"
+
+
+def _batch(b=1, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    img = lambda: torch.randn(b, 3, IMAGE_SIZE, IMAGE_SIZE, generator=g)  # noqa: E731 - normalised images
+    return {
+        FRONT: img(),
+        WRIST: img(),
+        GEL: torch.rand(b, 3, IMAGE_SIZE, IMAGE_SIZE, generator=g),  # raw (not a base-policy input)
+        "observation.state": torch.rand(b, STATE_DIM, generator=g) * 2 - 1,
+        "task": [TASK] * b,
+    }
+
+
+def _policy(base_dir, mode="vital", **kw):
+    components = {
+        "world_model": kw.pop("world_model", ToyWorldModel()),
+        "visual_verifier": kw.pop("visual_verifier", ToyVisualVerifier()),
+        "tactile_verifier": kw.pop("tactile_verifier", ToyTactileVerifier()),
+    }
+    kw.setdefault("phase_plan_path", PLAN)
+    cfg = VitalSteeredConfig(base_policy_path=str(base_dir), mode=mode, device="cpu", push_to_hub=False, **kw)
+    return VitalSteeredPolicy(cfg, **components)
+
+
+def test_plugin_discovery_through_lerobot_loader():
+    code = (
+        "from lerobot.utils.import_utils import register_third_party_plugins;"
+        "register_third_party_plugins();"
+        "from lerobot.configs.policies import PreTrainedConfig;"
+        "from lerobot.policies.factory import get_policy_class;"
+        "assert 'vital_steered' in PreTrainedConfig.get_known_choices();"
+        "print(get_policy_class('vital_steered').__name__)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip().endswith("VitalSteeredPolicy")
+
+
+def test_base_mode_reproduces_base_chunk(tiny_policy_dir):
+    policy = _policy(tiny_policy_dir, mode="base")
+    batch = _batch(b=2)
+    noise = torch.randn(2, 16, 7, generator=torch.Generator().manual_seed(3))
+    ours = policy.predict_action_chunk(batch, noise=noise)
+    base_batch = {k: batch[k] for k in (FRONT, WRIST)}
+    base_batch["observation.state"] = batch["observation.state"].unsqueeze(1)  # (B, n_obs_steps, S)
+    theirs = policy.base.predict_action_chunk(base_batch, noise=noise)
+    assert torch.allclose(ours, theirs, atol=1e-6)
+
+
+@pytest.mark.parametrize("horizon, calls", [(8, 1), (16, 2)])
+def test_candidates_come_from_one_batched_call_per_chunk(tiny_policy_dir, horizon, calls):
+    policy = _policy(tiny_policy_dir, mode="visual_lookahead", num_candidates=5, lookahead_horizon=horizon)
+    seen = []
+    original = policy.base.diffusion.conditional_sample
+
+    def counting(batch_size, **kw):
+        seen.append(batch_size)
+        return original(batch_size, **kw)
+
+    policy.base.diffusion.conditional_sample = counting
+    policy.predict_action_chunk(_batch(b=2))
+    assert seen == [10] * calls  # B * N samples per call
+    assert policy.visual_verifier.calls == [5, 5]  # N candidates of each env scored in one call
+
+
+def test_visual_lookahead_picks_argmax(tiny_policy_dir):
+    policy = _policy(tiny_policy_dir, mode="visual_lookahead", num_candidates=6, lookahead_horizon=16)
+    policy.predict_action_chunk(_batch())
+    rec = policy.trace[-1]
+    assert rec["chosen"] == max(range(6), key=lambda i: rec["visual_scores"][i])
+    assert rec["visual_reward"] == pytest.approx(max(rec["visual_scores"]))
+
+
+def test_naive_fusion_picks_argmax_of_normalised_sum(tiny_policy_dir):
+    policy = _policy(tiny_policy_dir, mode="naive_fusion", num_candidates=6)
+    policy.predict_action_chunk(_batch())
+    rec = policy.trace[-1]
+    v, t = torch.tensor(rec["visual_scores"]), torch.tensor(rec["tactile_rewards"])
+    norm = lambda x: (x - x.min()) / (x.max() - x.min()).clamp_min(1e-8)  # noqa: E731
+    assert rec["chosen"] == int((norm(v) + norm(t)).argmax())
+
+
+def test_vital_k0_equals_visual_anchor(tiny_policy_dir):
+    anchor = _policy(tiny_policy_dir, mode="visual_lookahead", num_candidates=4).predict_action_chunk(
+        _batch()
+    )
+    edited = _policy(tiny_policy_dir, mode="vital", num_candidates=4, edit_steps=0).predict_action_chunk(
+        _batch()
+    )
+    assert torch.equal(anchor, edited)
+
+
+def test_vital_guidance_raises_tactile_reward_over_sdedit(tiny_policy_dir):
+    """Same seed, lambda 10 vs 0: the first guided step sees the same x0; the last one must score higher."""
+    plain = _policy(tiny_policy_dir, mode="vital", num_candidates=4, guidance_scale=0.0)
+    plain.predict_action_chunk(_batch())
+    guided = _policy(tiny_policy_dir, mode="vital", num_candidates=4, guidance_scale=10.0)
+    with torch.inference_mode():  # as lerobot-eval calls it
+        guided.predict_action_chunk(_batch())
+    rewards = guided.trace[-1]["edit_rewards"]
+    assert len(rewards) == 4 and rewards[-1] > rewards[0]
+    assert plain.trace[-1]["edit_rewards"] == []  # lambda 0 takes no gradient at all
+    assert plain.trace[-1]["chosen"] == guided.trace[-1]["chosen"]
+
+
+def test_tactile_guidance_and_sampling_run(tiny_policy_dir):
+    for mode in ("tactile_guidance", "tactile_sampling"):
+        policy = _policy(tiny_policy_dir, mode=mode, num_candidates=4)
+        actions = policy.predict_action_chunk(_batch())
+        assert actions.shape == (1, 8, 7) and torch.isfinite(actions).all()
+    rec = policy.trace[-1]
+    assert rec["chosen"] == max(range(4), key=lambda i: rec["tactile_rewards"][i])
+
+
+def test_seeded_determinism_and_reset(tiny_policy_dir):
+    policy = _policy(tiny_policy_dir, num_candidates=3)
+    first = [policy.select_action(_batch(seed=s)) for s in range(9)]
+    policy.reset()
+    again = [policy.select_action(_batch(seed=s)) for s in range(9)]
+    assert all(torch.equal(a, b) for a, b in zip(first, again, strict=True))
+    assert len(policy.trace) == 4  # two chunks of 8 per run
+
+
+def test_visuo_tactile_base_and_two_obs_steps(tmp_path, tiny_policy_dir_2obs):
+    from toys import make_tiny_diffusion_policy
+
+    vt_dir = make_tiny_diffusion_policy(tmp_path / "vt", cameras=(FRONT, WRIST, GEL))
+    for base in (vt_dir, tiny_policy_dir_2obs):
+        policy = _policy(base, num_candidates=3)
+        for s in range(9):
+            action = policy.select_action(_batch(seed=s))
+        assert action.shape == (1, 7)
+
+
+def test_phase_switch_and_timing_in_trace(tiny_policy_dir, tmp_path):
+    trace = tmp_path / "trace.jsonl"
+    policy = _policy(tiny_policy_dir, num_candidates=3, phase_threshold=0.0, trace_path=str(trace))
+    plan = load_phase_plans(PLAN)[TASK]
+    plan_first = plan.phases[0].visual_threshold
+    assert plan_first == 0.7
+    vv = policy.visual_verifier
+    vv.score = lambda frames, text: torch.ones(frames.shape[0])  # every imagined frame passes
+    for s in range(8 * 7):
+        policy.select_action(_batch(seed=s))
+    records = [json.loads(line) for line in trace.read_text().splitlines()]
+    assert [r["phase"] for r in records] == [0, 1, 1, 1, 1, 1, 2]
+    assert [r["tactile_text"] for r in records][:2] == ["grasp lightly", "grasp heavily"]
+    assert all(r["timing_ms"]["total"] > 0 for r in records)
+    assert set(records[0]["timing_ms"]) >= {
+        "sampling",
+        "interleaving",
+        "visual_verification",
+        "tactile_verification",
+        "total",
+    }
+    policy.reset()
+    assert policy._trackers is None
+
+
+def test_save_load_round_trip(tiny_policy_dir, tmp_path):
+    policy = _policy(tiny_policy_dir, mode="base", num_candidates=2)
+    policy.save_pretrained(tmp_path / "steered")
+    loaded = VitalSteeredPolicy.from_pretrained(tmp_path / "steered")
+    assert loaded.config.mode == "base"
+    assert (tmp_path / "steered" / "policy_preprocessor.json").is_file()
+    batch, noise = _batch(), torch.randn(1, 16, 7)
+    assert torch.allclose(
+        policy.predict_action_chunk(batch, noise), loaded.predict_action_chunk(batch, noise)
+    )
+    assert loaded.plans == policy.plans
+
+
+def test_bad_input_errors(tiny_policy_dir, tmp_path):
+    with pytest.raises(ValueError, match="base_policy_path is required"):
+        VitalSteeredPolicy(VitalSteeredConfig(mode="base", device="cpu"))
+    with pytest.raises(ValueError, match="policy.mode='best'"):
+        VitalSteeredConfig(mode="best")
+    with pytest.raises(ValueError, match="num_candidates"):
+        VitalSteeredConfig(num_candidates=0)
+    with pytest.raises(ValueError, match="edit_steps=9 is larger"):
+        _policy(tiny_policy_dir, edit_steps=9)
+    with pytest.raises(ValueError, match="action_dim=6"):
+        _policy(tiny_policy_dir, world_model=ToyWorldModel(action_dim=6))
+    with pytest.raises(ValueError, match="block_size=4"):
+        _policy(tiny_policy_dir, world_model=ToyWorldModel(block_size=4))
+    with pytest.raises(ValueError, match="tactile stream"):
+        _policy(tiny_policy_dir, world_model=ToyWorldModel(tactile=False))
+    with pytest.raises(ValueError, match="visual_verifier_path"):
+        _policy(tiny_policy_dir, mode="visual_lookahead", visual_verifier=None)
+    bad_plan = tmp_path / "plan.yaml"
+    bad_plan.write_text("instruction: x\nphases: []\n")
+    with pytest.raises(ValueError, match="non-empty"):
+        _policy(tiny_policy_dir, phase_plan_path=str(bad_plan))
+    act_dir = tmp_path / "act"
+    act_dir.mkdir()
+    (act_dir / "config.json").write_text(json.dumps({"type": "act"}))
+    with pytest.raises(ValueError, match="is a 'act' policy"):
+        VitalSteeredPolicy(VitalSteeredConfig(base_policy_path=str(act_dir), mode="base", device="cpu"))
+    policy = _policy(tiny_policy_dir, num_candidates=2)
+    with pytest.raises(KeyError, match="known instructions"):
+        policy.predict_action_chunk({**_batch(), "task": ["dance"]})
