@@ -1,0 +1,21 @@
+# Sourced by the example scripts: creates (or reuses) ./.venv with Python >= 3.12 and installs the project.
+set -euo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")/.."
+find_python() {
+  for cand in "${PYTHON:-}" python3.12 python3.13; do
+    if [ -n "$cand" ] && command -v "$cand" >/dev/null 2>&1 && "$cand" -c 'import sys; sys.exit(sys.version_info < (3, 12))' 2>/dev/null; then
+      command -v "$cand"; return
+    fi
+  done
+  for cand in "$HOME"/.pyenv/versions/3.12*/bin/python3.12 /usr/local/bin/python3.12; do
+    if [ -x "$cand" ]; then echo "$cand"; return; fi
+  done
+  echo "error: Python >= 3.12 not found (lerobot 0.6 needs it); set PYTHON=/path/to/python3.12" >&2
+  exit 1
+}
+if [ ! -x .venv/bin/python ]; then
+  "$(find_python)" -m venv .venv
+fi
+.venv/bin/python -m pip install -q --upgrade pip
+.venv/bin/python -m pip install -q -e ".[test]"
+export MUJOCO_GL="${MUJOCO_GL:-egl}" HF_HUB_OFFLINE="${HF_HUB_OFFLINE:-1}"
