@@ -1,0 +1,114 @@
+"""``lerobot-vital-eval-world-model``: the paper's sliding-window evaluation on held-out episodes.
+
+    lerobot-vital-eval-world-model --model_path outputs/wm_sim/pretrained_model \
+        --dataset_root data/vital_sim --output_dir outputs/wm_sim/eval
+
+Writes ``metrics.json``, prints a table (model vs. copy-last-frame) and saves ``rollout.png``.
+"""
+
+
+import json
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import draccus
+import torch
+
+from lerobot_vital.world_model.cache import (
+    FRAMES_DIR,
+    CacheConfig,
+    FrameCache,
+    build_frame_cache,
+    build_latent_cache,
+    load_latent_cache,
+)
+from lerobot_vital.world_model.evaluation import (
+    latent_rollout_errors,
+    rollout_figure,
+    sliding_window_image_metrics,
+)
+from lerobot_vital.world_model.model import load_world_model
+from lerobot_vital.world_model.pipeline import open_dataset
+from lerobot_vital.world_model.trainer import split_episodes
+
+
+@dataclass
+class EvalWorldModelConfig:
+    """Evaluate a saved world model on held-out episodes of a LeRobotDataset."""
+
+    #: directory written by the training command (``<output_dir>/pretrained_model``) or a Hub id.
+    model_path: str = "outputs/world_model/pretrained_model"
+    dataset_root: str = "data/vital_sim"
+    repo_id: str = "local/vital_sim"
+    output_dir: str = "outputs/world_model/eval"
+    cache: CacheConfig = field(default_factory=CacheConfig)
+    #: episodes to evaluate; empty = the held-out split recorded in the model card's training info
+    #: (``train_info.json`` beside the model), else ``num_val_episodes`` chosen with ``seed``.
+    episodes: list[int] = field(default_factory=list)
+    num_val_episodes: int = 30
+    seed: int = 42
+    #: chunks of the recursive latent rollout compared with the copy-last-frame baseline.
+    rollout_chunks: int = 2
+    #: at most this many sliding windows (0 = all).
+    max_windows: int = 512
+    #: compute FID (needs Inception-V3 weights offline; reported as null otherwise).
+    fid: bool = True
+    #: GelSight light azimuths (R, G, B) and elevation, degrees, for photometric stereo.
+    light_azimuths: list[float] = field(default_factory=lambda: [90.0, 210.0, 330.0])
+    light_elevation: float = 45.0
+
+
+def format_table(results: dict) -> str:
+    names = sorted(set(results["model"]) | set(results["copy_last"]))
+    lines = [f"{'metric':48s} {'model':>12s} {'copy-last':>12s}", "-" * 74]
+    for n in names:
+        a, b = results["model"].get(n), results["copy_last"].get(n)
+        fa = "n/a" if a is None else f"{a:.4f}"
+        fb = "n/a" if b is None else f"{b:.4f}"
+        lines.append(f"{n:48s} {fa:>12s} {fb:>12s}")
+    return "\n".join(lines)
+
+
+@draccus.wrap()
+def evaluate(cfg: EvalWorldModelConfig) -> dict:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
+    torch.manual_seed(cfg.seed)
+    model = load_world_model(cfg.model_path)
+    mc = model.config
+    dataset = open_dataset(cfg.dataset_root, cfg.repo_id)
+    root = Path(cfg.cache.cache_dir) if cfg.cache.cache_dir else Path(cfg.dataset_root) / "vital_cache"
+    build_frame_cache(dataset, root, mc.image_keys, mc.state_key, mc.action_key, mc.image_size, cfg.cache)
+    frames = FrameCache(root / FRAMES_DIR)
+    episodes = list(cfg.episodes)
+    info_file = Path(cfg.model_path).parent / "train_info.json"
+    if not episodes and info_file.is_file():
+        episodes = json.loads(info_file.read_text()).get("val_episodes", [])
+    if not episodes:
+        _, episodes = split_episodes(frames.episode_index, cfg.num_val_episodes, cfg.seed)
+    latents = load_latent_cache(build_latent_cache(model, frames, root, cfg.cache))
+    results = sliding_window_image_metrics(
+        model, latents, frames, episodes, cfg.max_windows, seed=cfg.seed, compute_fid=cfg.fid,
+        light_azimuths=tuple(cfg.light_azimuths), light_elevation=cfg.light_elevation,
+    )
+    results["latent_rollout"] = latent_rollout_errors(model, latents, frames, episodes, cfg.rollout_chunks, cfg.max_windows)
+    results["episodes"] = episodes
+    out = Path(cfg.output_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "metrics.json").write_text(json.dumps(results, indent=2))
+    rollout_figure(model, latents, frames, episodes[0], out / "rollout.png")
+    print(format_table(results))
+    lr = results["latent_rollout"]
+    for h in range(1, cfg.rollout_chunks + 1):
+        print(f"latent MSE after {h} chunk(s): model {lr[f'latent_mse/{h}']:.4f}  copy-last "
+              f"{lr[f'copy_mse/{h}']:.4f}  improvement {100 * lr[f'improvement/{h}']:.1f}%")
+    print(f"wrote {out / 'metrics.json'} and {out / 'rollout.png'}")
+    return results
+
+
+def main() -> None:
+    evaluate()
+
+
+if __name__ == "__main__":
+    main()

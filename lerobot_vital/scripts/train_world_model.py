@@ -1,0 +1,30 @@
+"""``lerobot-vital-train-world-model``: train the visuo-tactile latent world model from a LeRobotDataset.
+
+    lerobot-vital-train-world-model --config_path configs/world_model/sim.yaml \
+        --dataset_root data/vital_sim --output_dir outputs/wm_sim
+
+Re-running the same command resumes every stage (caches and checkpoints) where it stopped.
+"""
+
+
+import json
+import logging
+
+import draccus
+
+from lerobot_vital.world_model.pipeline import TrainWorldModelConfig, run_training
+
+
+@draccus.wrap()
+def train(cfg: TrainWorldModelConfig) -> None:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
+    _, info = run_training(cfg)
+    print(json.dumps({k: v for k, v in info.items() if k not in ("train_episodes",)}, indent=2))
+
+
+def main() -> None:
+    train()
+
+
+if __name__ == "__main__":
+    main()

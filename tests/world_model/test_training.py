@@ -1,0 +1,104 @@
+import json
+
+import pytest
+import torch
+from conftest import TACTILE, make_dataset, tiny_config
+
+from lerobot_vital.world_model import VitalWorldModel
+from lerobot_vital.world_model.cache import (
+    FRAMES_DIR,
+    CacheConfig,
+    FrameCache,
+    build_frame_cache,
+    build_latent_cache,
+    load_latent_cache,
+)
+from lerobot_vital.world_model.evaluation import latent_rollout_errors, sliding_window_image_metrics
+from lerobot_vital.world_model.losses import ActionNoiser
+from lerobot_vital.world_model.pipeline import set_stats_from_frames
+from lerobot_vital.world_model.trainer import (
+    AutoencoderTrainConfig,
+    DynamicsTrainConfig,
+    split_episodes,
+    train_autoencoder,
+    train_dynamics,
+)
+
+
+def _frames(model, dataset, root, chunk=16):
+    cfg = CacheConfig(chunk_size=chunk, batch_size=8)
+    build_frame_cache(dataset, root, model.image_keys, "observation.state", "action", 16, cfg)
+    return FrameCache(root / FRAMES_DIR), cfg
+
+
+def test_missing_tactile_key_lists_available_keys(tmp_path):
+    ds = make_dataset(tmp_path / "ds", num_episodes=1, length=4, with_tactile=False)
+    model = VitalWorldModel(tiny_config())
+    with pytest.raises(KeyError, match=r"observation\.images\.gelsight.*observation\.images\.front"):
+        _frames(model, ds, tmp_path / "cache")
+
+
+def test_cache_resumes_after_interruption(tiny_dataset, tmp_path):
+    model = VitalWorldModel(tiny_config()).eval()
+    frames, cfg = _frames(model, tiny_dataset, tmp_path)
+    assert frames.num_frames == 96 and len(frames.files) == 6
+    out = build_latent_cache(model, frames, tmp_path, cfg)
+    full = load_latent_cache(out)
+    chunk = out / "chunk-00003.safetensors"
+    mtimes = {p.name: p.stat().st_mtime_ns for p in out.glob("chunk-*")}
+    chunk.unlink()  # as if the run had been killed before writing chunk 3
+    (out / "chunk-00004.safetensors.tmp").write_bytes(b"partial")
+    with pytest.raises(FileNotFoundError, match="chunk-00003"):
+        load_latent_cache(out)
+    assert build_latent_cache(model, frames, tmp_path, cfg) == out
+    resumed = load_latent_cache(out)
+    for k in full:
+        torch.testing.assert_close(resumed[k], full[k])
+    for p in out.glob("chunk-*.safetensors"):
+        if p.name != chunk.name:
+            assert p.stat().st_mtime_ns == mtimes[p.name], f"{p.name} was re-encoded"
+    # windows are clamped at episode starts
+    w = frames.window_index(torch.tensor([24, 25, 30]), 4)
+    assert w.tolist() == [[24, 24, 24, 24], [24, 24, 24, 25], [27, 28, 29, 30]]
+
+
+def test_action_noiser_masks_and_noises():
+    noiser = ActionNoiser(100, p=0.05)
+    a = torch.zeros(2000, 14)
+    g = torch.Generator().manual_seed(0)
+    assert torch.equal(noiser(a, 0.0, g), a)
+    out = noiser(a, 0.5, g)
+    noised = (out.abs().sum(1) > 0).float().mean()
+    assert 0.4 < noised < 0.6
+
+
+def test_losses_fall_and_training_resumes_exactly(tiny_dataset, tmp_path):
+    torch.manual_seed(0)
+    model = VitalWorldModel(tiny_config()).eval()
+    frames, cfg = _frames(model, tiny_dataset, tmp_path / "cache")
+    train_eps, val_eps = split_episodes(frames.episode_index, 1, seed=0)
+    set_stats_from_frames(model, frames, train_eps)
+    ae_cfg = AutoencoderTrainConfig(steps=60, batch_size=8, lr=3e-3, log_every=10, save_every=30)
+    ae = train_autoencoder(model, frames, train_eps, ae_cfg, tmp_path / "ck_ae")
+    assert sum(ae[-10:]) / 10 < 0.7 * sum(ae[:5]) / 5
+    latents = load_latent_cache(build_latent_cache(model, frames, tmp_path / "cache", cfg))
+    dcfg = DynamicsTrainConfig(steps=40, batch_size=8, rollout_horizons=[3, 4, 5], lr_transformer=1e-3,
+                               lr_action_and_pos=1e-3, lr_proj_and_heads=1e-3, log_every=10, save_every=20,
+                               val_every=0)
+    state0 = {k: v.clone() for k, v in model.dynamics.state_dict().items()}
+    losses = train_dynamics(model, latents, frames, train_eps, dcfg, tmp_path / "ck_a", seed=1)
+    assert sum(losses[-8:]) / 8 < 0.8 * sum(losses[:4]) / 4
+    final_a = {k: v.clone() for k, v in model.dynamics.state_dict().items()}
+    # same run, interrupted after 20 steps and resumed from its checkpoint
+    model.dynamics.load_state_dict(state0)
+    train_dynamics(model, latents, frames, train_eps, dcfg, tmp_path / "ck_b", seed=1, stop_at=13)
+    model.dynamics.load_state_dict(state0)  # the checkpoint, not the live weights, must carry the state
+    train_dynamics(model, latents, frames, train_eps, dcfg, tmp_path / "ck_b", seed=1)
+    for k, v in model.dynamics.state_dict().items():
+        torch.testing.assert_close(v, final_a[k], rtol=0, atol=0, msg=k)
+    assert (tmp_path / "ck_b" / "last").read_text() == "00000040"
+    errs = latent_rollout_errors(model, latents, frames, val_eps, num_chunks=2)
+    assert errs["latent_mse/2"] > 0 and errs["copy_mse/2"] > 0
+    res = sliding_window_image_metrics(model, latents, frames, val_eps, max_windows=4, compute_fid=False)
+    assert {"observation.images.front/psnr", f"{TACTILE}/flow_epe", f"{TACTILE}/height_rmse"} <= set(res["model"])
+    json.dumps(res)
