@@ -1,0 +1,185 @@
+"""``lerobot-vital-eval-verifiers``: preference-order accuracy of the verifiers on GT and Pred (App. F).
+
+    lerobot-vital-eval-verifiers --visual outputs/verifiers/visual --tactile outputs/verifiers/tactile \\
+        --world_model outputs/world_model/pretrained_model --dataset_root data/vital_sim \\
+        --output_dir outputs/verifiers/eval
+
+Writes ``preference_accuracy.json``, ``table.md`` (like the paper's Table 2, accuracy ± binomial SE with the
+number of pairs) and ``reward_trace_<task>.png`` (visual and tactile reward over one episode per task, GT
+solid and Pred dashed, phase switches marked; like Fig. 5), and prints the table.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import draccus
+import torch
+from tqdm import tqdm
+
+from lerobot_vital.scripts.train_verifiers import held_out_episodes, load_world_model_or_none
+from lerobot_vital.steering.interfaces import LatentWorldModel
+from lerobot_vital.verifiers import load_tactile_verifier, load_visual_verifier
+from lerobot_vital.verifiers.data import load_episodes, read_episode_labels
+from lerobot_vital.verifiers.evaluation import (
+    evaluate_preferences,
+    format_table,
+    plot_reward_traces,
+    score_episode,
+)
+from lerobot_vital.verifiers.task_texts import DEFAULT_PHASE_PLANS, plan_for, task_family
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass
+class EvalVerifiersConfig:
+    """Rank held-out rollouts by mean verifier reward and compare with their outcome labels."""
+
+    #: visual verifier: saved directory / Hub id, or a spec (``clip``, ``robometer``); "" = skip.
+    visual: str = "outputs/verifiers/visual"
+    #: tactile verifier: saved directory / Hub id, or ``anytouch2_clip``; "" = skip.
+    tactile: str = "outputs/verifiers/tactile"
+    #: saved world model (tactile latents, and the Pred source); "" = GT visual only.
+    world_model: str = "outputs/world_model/pretrained_model"
+    dataset_root: str = "data/vital_sim"
+    repo_id: str = "local/vital_sim"
+    output_dir: str = "outputs/verifiers/eval"
+    image_key: str = "observation.images.front"
+    #: episodes to evaluate; empty = the held-out episodes recorded by training (train_info.json beside the
+    #: visual or tactile verifier, else beside the world model), else ``num_val_episodes`` chosen with ``seed``.
+    episodes: list[int] = field(default_factory=list)
+    num_val_episodes: int = 30
+    seed: int = 42
+    #: which sources to score: gt, pred.
+    sources: list[str] = field(default_factory=lambda: ["gt", "pred"])
+    #: episode labels compared with the visual / tactile rankings (meta/vital_episode_labels.jsonl keys).
+    visual_label: str = "visual_success"
+    tactile_label: str = "contact_success"
+    #: at most this many pairs per task and modality, drawn with ``seed`` (0 = all pairs).
+    max_pairs: int = 0
+    #: phase-plan YAML files (``plans:`` lists); empty = the paper's plans built in.
+    phase_plans: list[str] = field(default_factory=list)
+    batch_size: int = 64
+    device: str = "cpu"
+
+
+def _episodes_to_eval(cfg: EvalVerifiersConfig, all_eps: list[int]) -> list[int]:
+    if cfg.episodes:
+        return list(cfg.episodes)
+    for path in (cfg.visual, cfg.tactile):
+        info = Path(path).parent / "train_info.json" if path else None
+        if info is not None and info.is_file():
+            val = json.loads(info.read_text()).get("val_episodes")
+            if val:
+                return sorted(int(v) for v in val)
+    return held_out_episodes(cfg.world_model, all_eps, cfg.num_val_episodes, cfg.seed)
+
+
+def _load_plans(files: list[str]) -> dict:
+    if not files:
+        return DEFAULT_PHASE_PLANS
+    import yaml
+
+    plans = {}
+    for f in files:
+        if not Path(f).is_file():
+            raise FileNotFoundError(f"phase_plans file not found: {f}")
+        data = yaml.safe_load(Path(f).read_text())
+        for p in data.get("plans", [data]):
+            if "instruction" not in p or "phases" not in p:
+                raise KeyError(f"{f}: every plan needs 'instruction' and 'phases'")
+            plans[p["instruction"]] = p
+    return plans
+
+
+def run(cfg: EvalVerifiersConfig, world_model: LatentWorldModel | None = None) -> dict:
+    """Run with ``cfg``; ``world_model`` (any LatentWorldModel) replaces loading ``cfg.world_model``."""
+    bad = set(cfg.sources) - {"gt", "pred"}
+    if bad:
+        raise ValueError(f"sources: unknown {sorted(bad)}; use gt and/or pred")
+    torch.manual_seed(cfg.seed)
+    out = Path(cfg.output_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    if world_model is None:
+        world_model = load_world_model_or_none(cfg.world_model, cfg.device)
+    if world_model is None and ("pred" in cfg.sources or cfg.tactile):
+        raise ValueError("--world_model is needed for the Pred source and for tactile latents")
+    visual = load_visual_verifier(cfg.visual, device=cfg.device) if cfg.visual else None
+    tactile = load_tactile_verifier(cfg.tactile, device=cfg.device) if cfg.tactile else None
+    plans = _load_plans(cfg.phase_plans)
+
+    labels = read_episode_labels(cfg.dataset_root)
+    if not labels:
+        raise FileNotFoundError(f"{cfg.dataset_root}/meta/vital_episode_labels.jsonl is missing or empty")
+    episode_ids = _episodes_to_eval(cfg, sorted(labels))
+    keys = [cfg.image_key]
+    if world_model is not None:
+        keys = list(
+            dict.fromkeys(
+                [
+                    cfg.image_key,
+                    *world_model.camera_keys,
+                    *([world_model.tactile_key] if world_model.tactile_key else []),
+                ]
+            )
+        )
+    episodes = load_episodes(cfg.dataset_root, cfg.repo_id, episodes=episode_ids, image_keys=keys)
+
+    traces: dict[str, list] = {s: [] for s in cfg.sources}
+    for ep in tqdm(episodes, desc="scoring episodes"):
+        for source in cfg.sources:
+            traces[source].append(
+                score_episode(ep, visual, tactile, world_model, source, cfg.image_key, plans, cfg.batch_size)
+            )
+
+    label_keys = {}
+    if visual is not None:
+        label_keys["visual"] = cfg.visual_label
+    if tactile is not None:
+        label_keys["tactile"] = cfg.tactile_label
+    results = evaluate_preferences(traces, episodes, label_keys, cfg.max_pairs, cfg.seed)
+    names = {}
+    if visual is not None:
+        names["visual"] = (
+            f"Visual ({Path(cfg.visual).name if Path(cfg.visual).exists() else cfg.visual}, {type(visual).__name__})"
+        )
+    if tactile is not None:
+        names["tactile"] = f"Tactile ({type(tactile).__name__})"
+    table = format_table(results, names)
+    print(table)
+    (out / "table.md").write_text(table)
+    payload = {"config": draccus.encode(cfg), "episodes": episode_ids, "results": results}
+    (out / "preference_accuracy.json").write_text(
+        json.dumps(payload, indent=2, default=lambda x: None if isinstance(x, float) and math.isnan(x) else x)
+    )
+
+    for family in sorted({task_family(ep.task) for ep in episodes}):
+        idx = next(i for i, ep in enumerate(episodes) if task_family(ep.task) == family)
+        ep = episodes[idx]
+        plot_reward_traces(
+            [traces[s][idx] for s in cfg.sources],
+            plan_for(ep.task, plans),
+            out / f"reward_trace_{family}.png",
+            title=f"{ep.task} (episode {ep.index}, labels {ep.labels.get(cfg.visual_label)}/{ep.labels.get(cfg.tactile_label)})",
+        )
+    logger.info("wrote %s", out)
+    return payload
+
+
+@draccus.wrap()
+def evaluate(cfg: EvalVerifiersConfig) -> dict:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
+    return run(cfg)
+
+
+def main() -> None:
+    evaluate()
+
+
+if __name__ == "__main__":
+    main()
