@@ -254,6 +254,7 @@ def train_progress_model(
     scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=max(steps, 1), eta_min=lr * 0.05)
     generator = torch.Generator().manual_seed(seed)
     torch.manual_seed(seed)
+    model.set_text_vocabulary(samples.texts)
     model.train()
     losses = []
     bar = tqdm(range(steps), desc="progress model", disable=not show_progress)

@@ -130,17 +130,29 @@ class VitalProgressRewardModel(PreTrainedRewardModel, VisualVerifier):
                 f"text_dim={config.text_dim} but the text encoder embeds to {self.text_encoder.dim}"
             )
         self.net = ProgressNet(config)
+        # Mean embedding of the training objectives: objectives of one benchmark differ in a word or two, so
+        # their sentence embeddings are close; conditioning on the centred, renormalised embedding makes
+        # those differences as large as the embeddings themselves. Zero = no centring.
+        self.register_buffer("text_center", torch.zeros(config.text_dim))
         self._text_cache: dict[str, Tensor] = {}
 
     # ----- text -----
-    def embed_texts(self, texts: list[str]) -> Tensor:
+    def sentence_embeddings(self, texts: list[str]) -> Tensor:
         """(N, E) frozen sentence embeddings, computed once per distinct text."""
         new = [t for t in dict.fromkeys(texts) if t not in self._text_cache]
         if new:
             for t, emb in zip(new, self.text_encoder(new), strict=True):
                 self._text_cache[t] = emb.detach()
-        device = next(self.net.parameters()).device
-        return torch.stack([self._text_cache[t] for t in texts]).to(device)
+        return torch.stack([self._text_cache[t] for t in texts]).to(self.text_center.device)
+
+    def set_text_vocabulary(self, texts: list[str]) -> None:
+        """Centre the text conditioning on the mean embedding of the training objectives."""
+        if len(set(texts)) > 1:
+            self.text_center.copy_(self.sentence_embeddings(sorted(set(texts))).mean(0))
+
+    def embed_texts(self, texts: list[str]) -> Tensor:
+        """(N, E) text conditioning: centred, L2-normalised sentence embeddings."""
+        return nn.functional.normalize(self.sentence_embeddings(texts) - self.text_center, dim=-1)
 
     def _texts(self, task: Any, batch_size: int) -> list[str]:
         if isinstance(task, str):

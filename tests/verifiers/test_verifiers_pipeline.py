@@ -1,0 +1,114 @@
+import json
+import math
+
+import pytest
+import torch
+from conftest import FRONT, GEL, ToyWorldModel
+
+from lerobot_vital.scripts import eval_verifiers, train_verifiers
+from lerobot_vital.verifiers import load_tactile_verifier, load_visual_verifier
+from lerobot_vital.verifiers.data import load_episodes, predict_episode, read_episode_labels
+from lerobot_vital.verifiers.evaluation import (
+    binomial_se,
+    follow_phases,
+    preference_accuracy,
+    preference_pairs,
+)
+from lerobot_vital.verifiers.task_texts import DEFAULT_PHASE_PLANS, stage_progress
+from lerobot_vital.verifiers.training import episode_progress_targets
+
+
+def test_preference_accuracy_and_standard_error():
+    labels = [1.0, 0.0, 1.0, 0.0]
+    pairs = preference_pairs(labels)
+    assert len(pairs) == 4 and all(labels[i] != labels[j] for i, j in pairs)
+    assert preference_accuracy([0.9, 0.1, 0.8, 0.2], labels, pairs) == 1.0
+    assert preference_accuracy([0.1, 0.9, 0.2, 0.8], labels, pairs) == 0.0
+    assert preference_accuracy([0.5, 0.5, 0.9, 0.1], labels, pairs) == 0.75  # the tie (0, 1) is wrong
+    assert math.isclose(binomial_se(0.8, 40), math.sqrt(0.8 * 0.2 / 40))
+    assert len(preference_pairs(labels, max_pairs=2, seed=1)) == 2
+
+
+def test_follow_phases_threshold_then_hold():
+    plan = DEFAULT_PHASE_PLANS["transfer the liquid to the yellow cup and return"]
+    visual = torch.tensor([0.1, 0.5, 0.8, 0.9] + [0.9] * 50)
+    phase = follow_phases(plan, {"transfer the liquid to the yellow cup": visual}, len(visual))
+    assert phase[:3].tolist() == [0, 0, 0]  # passes 0.7 at step 2, switches after it
+    assert phase[3] == 1 and phase[3 + 39] == 1 and phase[3 + 40] == 2
+
+
+def test_stage_progress_split():
+    assert stage_progress(0.25, 2, 0) == 0.5 and stage_progress(0.25, 2, 1) == 0.0
+    assert stage_progress(0.75, 2, 0) == 1.0 and stage_progress(0.75, 2, 1) == 0.5
+
+
+def test_dataset_loading_and_targets(toy_dataset_root):
+    episodes = load_episodes(toy_dataset_root, show_progress=False)
+    labels = read_episode_labels(toy_dataset_root)
+    assert len(episodes) == 8 and set(labels) == set(range(8))
+    ep = episodes[0]
+    assert ep.frames[FRONT].shape == (12, 3, 16, 16) and ep.frames[FRONT].max() <= 1
+    assert ep.contact_state.shape == (12,) and ep.progress.shape == (12,)
+    targets = dict(episode_progress_targets(ep))
+    assert set(targets) == {"wipe the orange marks", "wipe the black marks"}
+    assert targets["wipe the black marks"].abs().sum() == 0  # went to the commanded goal: rival is negative
+    wrong = next(e for e in episodes if not e.labels["visual_success"])
+    rival = [t for t in episode_progress_targets(wrong) if t[0] != wrong.task][0][1]
+    assert rival[-1] > 0.5  # the wrong-goal episode went to the rival's region
+    times, latents, images = predict_episode(ToyWorldModel(), ep, [FRONT])
+    assert times.tolist() == list(range(2, 12)) and images[FRONT].shape == (10, 3, 16, 16)
+    assert latents[GEL].shape == (10, 16, 3)
+
+
+def test_train_and_eval_end_to_end(toy_dataset_root, tiny_text_encoder_dir, tmp_path):
+    out = tmp_path / "verifiers"
+    cfg = train_verifiers.TrainVerifiersConfig(
+        dataset_root=toy_dataset_root,
+        repo_id="local/toy_wipe",
+        world_model="",
+        output_dir=str(out),
+        text_encoder_path=tiny_text_encoder_dir,
+        num_val_episodes=2,
+        seed=0,
+        progress=train_verifiers.ProgressTrainArgs(
+            image_size=16, channels=[8, 16], hidden_dim=32, steps=40, batch_size=16
+        ),
+        tactile=train_verifiers.TactileTrainArgs(hidden_dim=16, steps=40, batch_size=32),
+    )
+    info = train_verifiers.run(cfg, world_model=ToyWorldModel())
+    assert len(info["val_episodes"]) == 2
+    assert set(info["tactile"]["contact_state_counts"]) >= {"no_contact", "light", "firm"}
+    visual = load_visual_verifier(out / "visual")
+    tactile = load_tactile_verifier(out / "tactile")
+    assert tactile.config.latent_dim == 3
+
+    eval_cfg = eval_verifiers.EvalVerifiersConfig(
+        visual=str(out / "visual"),
+        tactile=str(out / "tactile"),
+        world_model="",
+        dataset_root=toy_dataset_root,
+        repo_id="local/toy_wipe",
+        output_dir=str(tmp_path / "eval"),
+        episodes=list(range(8)),
+    )
+    payload = eval_verifiers.run(eval_cfg, world_model=ToyWorldModel())
+    wipe = payload["results"]["wipe"]
+    for modality in ("visual", "tactile"):
+        for source in ("gt", "pred"):
+            r = wipe[modality][source]
+            assert r["pairs"] == 16 if modality == "visual" else r["pairs"] == 12
+            assert 0.0 <= r["accuracy"] <= 1.0
+    saved = json.loads((tmp_path / "eval" / "preference_accuracy.json").read_text())
+    assert saved["episodes"] == list(range(8))
+    table = (tmp_path / "eval" / "table.md").read_text()
+    assert table.startswith("| Verifier | Wipe GT | Wipe Pred |")
+    assert (tmp_path / "eval" / "reward_trace_wipe.png").stat().st_size > 1000
+    assert visual.score(torch.rand(3, 3, 16, 16), "wipe the orange marks").shape == (3,)
+
+
+def test_eval_needs_world_model_for_tactile(toy_dataset_root, tmp_path):
+    cfg = eval_verifiers.EvalVerifiersConfig(
+        world_model="", dataset_root=toy_dataset_root, output_dir=str(tmp_path)
+    )
+    with pytest.raises(ValueError, match="world_model"):
+        eval_verifiers.run(cfg)
