@@ -4,7 +4,9 @@ Importing the package registers its LeRobot extensions: the ``vital_steered`` po
 ``vital_sim`` env config and the reward model configs. Heavy modules load on first use.
 """
 
+import lerobot_vital.envs  # noqa: F401  - registers the `vital_sim` env type and gymnasium ids
 from lerobot_vital.policies.vital_steered.configuration_vital_steered import VitalSteeredConfig
+from lerobot_vital.verifiers.progress.configuration_progress import VitalProgressConfig  # noqa: F401
 
 __version__ = "0.1.0"
 __all__ = ["VitalSteeredConfig", "VitalSteeredPolicy"]
