@@ -1,0 +1,1 @@
+"""The paper's experiment on the simulated benchmark: data, training, evaluation and reports."""
