@@ -52,7 +52,7 @@ class ProgressTrainArgs:
     hidden_dim: int = 256
     steps: int = 3000
     batch_size: int = 64
-    learning_rate: float = 3e-4
+    learning_rate: float = 1e-3
     #: goal-direction target reached by the region the robot went to (see episode_progress_targets).
     direction_weight: float = 0.6
     #: fraction of the episode over which the goal-direction target ramps up.

@@ -89,9 +89,11 @@ class TactileAlignmentHead(nn.Module):
     def __init__(self, config: TactileAlignmentConfig) -> None:
         super().__init__()
         self.config = config
-        self.input_proj = nn.Sequential(
-            nn.LayerNorm(config.latent_dim), nn.Linear(config.latent_dim, config.hidden_dim)
-        )
+        # Standardise with dataset statistics rather than a per-token LayerNorm, which would discard the
+        # token norm (contact force shows up in it). Set by ``set_latent_statistics`` before training.
+        self.register_buffer("latent_mean", torch.zeros(config.latent_dim))
+        self.register_buffer("latent_std", torch.ones(config.latent_dim))
+        self.input_proj = nn.Linear(config.latent_dim, config.hidden_dim)
         self.blocks = nn.Sequential(
             *[_ResidualMLP(config.hidden_dim, config.dropout) for _ in range(config.num_layers)]
         )
@@ -105,7 +107,8 @@ class TactileAlignmentHead(nn.Module):
             raise ValueError(
                 f"tactile latent must be (B, P, {self.config.latent_dim}) (latent_dim), got {tuple(tokens.shape)}"
             )
-        x = self.blocks(self.input_proj(tokens))  # (B, P, H)
+        x = (tokens - self.latent_mean) / self.latent_std
+        x = self.blocks(self.input_proj(x))  # (B, P, H)
         if self.pool_score is not None:
             weights = self.pool_score(x).softmax(dim=1)  # (B, P, 1)
             pooled = (weights * x).sum(1)
@@ -132,6 +135,13 @@ class TactileAlignmentVerifier(PretrainedVerifierMixin, TactileVerifier):
                 f"{self.text_encoder.dim}"
             )
         self.head = TactileAlignmentHead(config)
+
+    @torch.no_grad()
+    def set_latent_statistics(self, latents: Tensor) -> None:
+        """Per-channel mean / std of training latents (N, P, D), used to standardise the input."""
+        flat = latents.reshape(-1, latents.shape[-1]).float()
+        self.head.latent_mean.copy_(flat.mean(0))
+        self.head.latent_std.copy_(flat.std(0).clamp_min(1e-4))
 
     def _embed_text(self, text: str) -> Tensor:
         return self.text_encoder([text])[0]

@@ -69,7 +69,9 @@ def tactile_alignment_loss(
     margin: float = 0.1,
     rank_weight: float = 1.0,
 ) -> tuple[Tensor, dict[str, float]]:
-    """Multi-positive InfoNCE over the text table plus a pairwise margin ranking loss per phrase.
+    """Multi-positive InfoNCE over the text table plus a pairwise logistic ranking loss per phrase: for two
+    latents whose states differ in relevance to a phrase by d > 0, the more relevant one's cosine should
+    exceed the other's by ``margin * d``.
 
     tactile_emb (B, E) unit, states (B,) int, text_emb (V, E) unit, phrase_emb (Q, E) unit.
     """
@@ -81,9 +83,11 @@ def tactile_alignment_loss(
     rel = table.relevance.to(cos.device)[:, states].T  # (B, Q)
     diff_rel = rel[:, None, :] - rel[None, :, :]  # (B, B, Q): rel_i - rel_j
     diff_cos = cos[:, None, :] - cos[None, :, :]
-    mask = diff_rel > 0  # NaN compares False
-    hinge = torch.relu(margin * diff_rel - diff_cos)[mask]
-    rank = hinge.mean() if hinge.numel() else cos.sum() * 0.0
+    mask = diff_rel > 0  # NaN (unranked state) compares False
+    diff_rel = diff_rel.nan_to_num(0.0)  # keep the masked-out entries finite for the backward pass
+    # logistic ranking at the contrastive temperature, so both terms pull with comparable strength
+    ranked = nn.functional.softplus((margin * diff_rel - diff_cos) / temperature)[mask]
+    rank = ranked.mean() if ranked.numel() else cos.sum() * 0.0
     loss = nce + rank_weight * rank
     return loss, {"loss": loss.item(), "nce": nce.item(), "rank": rank.item()}
 
@@ -115,6 +119,9 @@ def train_tactile_alignment(
             f"label.contact_state values must be in [0, {len(names)}) (contact_state_names), got {states.unique().tolist()}"
         )
     table = build_text_table(names)
+    verifier.set_latent_statistics(
+        latents[torch.randperm(len(latents), generator=torch.Generator().manual_seed(seed))[:4096]]
+    )
     text_emb = verifier.embed_texts(table.texts)
     phrase_emb = verifier.embed_texts(table.phrases)
     device = next(verifier.head.parameters()).device

@@ -164,7 +164,7 @@ def toy_dataset_root(tmp_path_factory) -> str:
                         "episode_index": ep,
                         "goal": goal,
                         "visual_success": correct,
-                        "contact_success": correct and firm,
+                        "contact_success": firm,
                     }
                 )
                 ep += 1

@@ -71,9 +71,9 @@ def test_train_and_eval_end_to_end(toy_dataset_root, tiny_text_encoder_dir, tmp_
         num_val_episodes=2,
         seed=0,
         progress=train_verifiers.ProgressTrainArgs(
-            image_size=16, channels=[8, 16], hidden_dim=32, steps=40, batch_size=16
+            image_size=16, channels=[8, 16], hidden_dim=32, steps=200, batch_size=32, learning_rate=3e-3
         ),
-        tactile=train_verifiers.TactileTrainArgs(hidden_dim=16, steps=40, batch_size=32),
+        tactile=train_verifiers.TactileTrainArgs(hidden_dim=16, steps=200, batch_size=32),
     )
     info = train_verifiers.run(cfg, world_model=ToyWorldModel())
     assert len(info["val_episodes"]) == 2
@@ -96,8 +96,8 @@ def test_train_and_eval_end_to_end(toy_dataset_root, tiny_text_encoder_dir, tmp_
     for modality in ("visual", "tactile"):
         for source in ("gt", "pred"):
             r = wipe[modality][source]
-            assert r["pairs"] == 16 if modality == "visual" else r["pairs"] == 12
-            assert 0.0 <= r["accuracy"] <= 1.0
+            assert r["pairs"] == 16
+            assert r["accuracy"] >= 0.75, (modality, source, r["scores"], r["labels"])
     saved = json.loads((tmp_path / "eval" / "preference_accuracy.json").read_text())
     assert saved["episodes"] == list(range(8))
     table = (tmp_path / "eval" / "table.md").read_text()

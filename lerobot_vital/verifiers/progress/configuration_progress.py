@@ -69,7 +69,7 @@ class VitalProgressConfig(RewardModelConfig):
     jitter: float = 0.15
     shift_pixels: int = 3
 
-    learning_rate: float = 3e-4
+    learning_rate: float = 1e-3
     weight_decay: float = 1e-4
     save_frozen: bool = False
 
