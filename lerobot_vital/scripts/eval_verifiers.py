@@ -9,8 +9,6 @@ number of pairs) and ``reward_trace_<task>.png`` (visual and tactile reward over
 solid and Pred dashed, phase switches marked; like Fig. 5), and prints the table.
 """
 
-from __future__ import annotations
-
 import json
 import logging
 import math
@@ -178,7 +176,10 @@ def evaluate(cfg: EvalVerifiersConfig) -> dict:
 
 
 def main() -> None:
-    evaluate()
+    try:
+        evaluate()
+    except (ValueError, KeyError, FileNotFoundError, RuntimeError) as e:
+        raise SystemExit(f"lerobot-vital-eval-verifiers: error: {e}") from e
 
 
 if __name__ == "__main__":

@@ -9,8 +9,6 @@ Writes ``<output_dir>/visual`` (reward type ``vital_progress``), ``<output_dir>/
 ``lerobot_vital.verifiers.load_visual_verifier`` / ``load_tactile_verifier``.
 """
 
-from __future__ import annotations
-
 import json
 import logging
 from dataclasses import dataclass, field
@@ -262,7 +260,10 @@ def train(cfg: TrainVerifiersConfig) -> dict:
 
 
 def main() -> None:
-    train()
+    try:
+        train()
+    except (ValueError, KeyError, FileNotFoundError, RuntimeError) as e:
+        raise SystemExit(f"lerobot-vital-train-verifiers: error: {e}") from e
 
 
 if __name__ == "__main__":
