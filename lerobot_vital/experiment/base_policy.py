@@ -27,6 +27,9 @@ SIM_DIFFUSION_OVERRIDES: dict[str, Any] = {
     "diffusion_step_embed_dim": 64,
     "spatial_softmax_num_keypoints": 32,
     "use_group_norm": True,
+    # CPU budget: one ResNet-18 shared by the cameras, on 48x48 resizes of the 64x64 frames.
+    "use_separate_rgb_encoder_per_camera": False,
+    "resize_shape": [48, 48],
     "pretrained_backbone_weights": None,
     "crop_ratio": 0.875,
     "noise_scheduler_type": "DDIM",
@@ -79,6 +82,7 @@ def make_sim_diffusion_config(image_size: int, visuo_tactile: bool = False, **ov
     }
     kwargs = {**SIM_DIFFUSION_OVERRIDES, **overrides}
     kwargs["down_dims"] = tuple(kwargs["down_dims"])
+    kwargs["resize_shape"] = tuple(kwargs["resize_shape"]) if kwargs.get("resize_shape") else None
     return DiffusionConfig(
         input_features=feats,
         output_features={"action": PolicyFeature(type=FeatureType.ACTION, shape=(7,))},
