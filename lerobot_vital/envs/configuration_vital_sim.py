@@ -29,7 +29,7 @@ class VitalSimEnvConfig(EnvConfig):
         goal: commanded goal, or `random` to draw one per episode. wipe: `orange` | `black`; insertion:
             `left` | `right` (top holes); pipette: `yellow` | `blue`.
         image_size: side S (pixels) of the square front, wrist and tactile images.
-        episode_length: step limit; None uses the task default (wipe 150, insertion 150, pipette 200).
+        episode_length: step limit; None uses the task default (wipe 150, insertion 150, pipette 240).
         fps: control rate (Hz); fixed by the simulator's 25 Hz control loop.
         render_mode: `rgb_array` (front | wrist | tactile side by side, for lerobot-eval videos).
     """

@@ -184,6 +184,15 @@ class ScriptedExpert:
             yield from self._goto([x - offset[0], y_from - offset[1], press_z], speed=0.8, settle=False)
             yield from self._goto([x - offset[0], y_to - offset[1], press_z], speed=1.0, settle=False)
             forward = not forward
+        # A careful wiper goes back over what is left (a partial wipe does not).
+        for _ in range(2 if self.quality in ("good", "wrong_goal") else 0):
+            left = task.cells[task.ink[side_index] > 0.05]
+            if len(left) == 0:
+                break
+            x = float(np.clip(left[:, 0].mean(), lo[0], hi[0]))
+            y0, y1 = left[:, 1].min() - hy + 0.004, left[:, 1].max() + hy - 0.004
+            yield from self._goto([x - offset[0], y0 - offset[1], press_z], speed=0.8, settle=False)
+            yield from self._goto([x - offset[0], y1 - offset[1], press_z], speed=0.8, settle=False)
         yield from self._goto(self.env.setpoint[:3] + [0, 0, depth + 0.04], speed=1.0)
 
     # --- insertion -------------------------------------------------------------------------------------

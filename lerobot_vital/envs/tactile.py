@@ -178,7 +178,7 @@ class GelSightRenderer:
         cfg, s = self.config, self.image_size
         h = h.astype(np.float32, copy=False)
         # Surface slopes (exaggerated so sub-mm imprints read clearly); +v is up in the image.
-        scale = np.float32(6.0 / (2 * cfg.pad_half_u / s) / 2.0)
+        scale = np.float32(2.5 / (2 * cfg.pad_half_u / s) / 2.0)
         gx = np.zeros_like(h)
         gy = np.zeros_like(h)
         gx[:, 1:-1] = (h[:, 2:] - h[:, :-2]) * scale
@@ -200,5 +200,5 @@ class GelSightRenderer:
         for c in range(3):  # Lambertian term of light c minus its flat-gel value, plus depth tint
             lx, ly, lz = self._lights[c]
             shade = (-gx * lx + gy * ly + lz) * inv_norm - lz
-            rgb[..., c] = (self._base_rgb[c] + 160.0 * shade + self._depth_tint[c] * depth) * dots
+            rgb[..., c] = (self._base_rgb[c] + 130.0 * shade + self._depth_tint[c] * depth) * dots
         return np.clip(rgb, 0, 255).astype(np.uint8)

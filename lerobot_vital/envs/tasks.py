@@ -29,7 +29,7 @@ INSTRUCTIONS = {
     ("pipette", "yellow"): "transfer the liquid to the yellow cup and return",
     ("pipette", "blue"): "transfer the liquid to the blue cup and return",
 }
-DEFAULT_EPISODE_LENGTH = {"wipe": 150, "insertion": 150, "pipette": 200}
+DEFAULT_EPISODE_LENGTH = {"wipe": 150, "insertion": 150, "pipette": 240}
 
 
 class ContactState(IntEnum):
@@ -283,6 +283,7 @@ class InsertionTask(SimTask):
     object_geoms = ("peg",)
     object_body = "peg"
     INSERT_DEPTH = 0.015
+    ALIGN_TOLERANCE = 0.0015  # m: lateral peg-hole offset still counted as aligned (clearance + tilt)
     NEAR_RADIUS = 0.03
     GOAL_HOLE = {"left": "top_left", "right": "top_right"}
 
@@ -313,6 +314,13 @@ class InsertionTask(SimTask):
                 return name, float(scene.FIXTURE_HEIGHT - bottom[2])
         return None, 0.0
 
+    def is_aligned(self) -> bool:
+        """Peg axis within `ALIGN_TOLERANCE` of a hole centre and its bottom below the fixture top."""
+        bottom = self.peg_bottom()
+        if bottom[2] >= scene.FIXTURE_HEIGHT:
+            return False
+        return any(np.linalg.norm(bottom[:2] - c) < self.ALIGN_TOLERANCE for c in self.holes.values())
+
     def update(self, contact):
         super().update(contact)
         bottom = self.peg_bottom()
@@ -330,7 +338,7 @@ class InsertionTask(SimTask):
         touching = bool(self.object_geom_ids & contact.gel_geoms)
         if self.slipping:
             state = ContactState.SLIPPING
-        elif hole is not None and depth > 0.0:
+        elif self.is_aligned():
             state = ContactState.ALIGNED
         elif contact.pair_force["fixture"] > 1.0:
             state = ContactState.JAMMED

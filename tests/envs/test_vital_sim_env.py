@@ -1,0 +1,212 @@
+"""Behaviour of the simulated visuo-tactile benchmark: spaces, determinism, experts, success labels, touch."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from lerobot_vital.envs import GOALS, INSTRUCTIONS, TASKS, ContactState, VitalSimEnvConfig, gym_id
+from lerobot_vital.envs.experts import ScriptedExpert, grip_command, validate_quality_mix
+from lerobot_vital.envs.tactile import GEOM_CYLINDER, GelSightRenderer
+from lerobot_vital.envs.vital_sim_env import VitalSimEnv
+
+SMALL = 16  # image side for tests that only need the physics and labels
+
+
+def run_expert(env: VitalSimEnv, quality: str, seed: int, goal: str | None = None) -> dict:
+    """Final info of one expert episode, plus the per-step `contact_states` list."""
+    options = {"goal": goal} if goal else None
+    obs, info = env.reset(seed=seed, options=options)
+    expert = ScriptedExpert(env, quality, seed=seed)
+    expert.reset()
+    states = [info["contact_state"]]
+    for _ in range(env._max_episode_steps):
+        obs, _, terminated, truncated, info = env.step(expert.act(obs))
+        states.append(info["contact_state"])
+        if terminated or truncated:
+            break
+    return info | {"contact_states": states}
+
+
+@pytest.fixture(scope="module")
+def envs():
+    made = {task: VitalSimEnv(task, image_size=SMALL) for task in TASKS}
+    yield made
+    for env in made.values():
+        env.close()
+
+
+def test_import_is_cheap_and_registers():
+    code = (
+        "import sys, gymnasium as gym, lerobot_vital.envs as E;"
+        "from lerobot.envs.configs import EnvConfig;"
+        "assert 'mujoco' not in sys.modules;"
+        "assert all(E.gym_id(t) in gym.registry for t in E.TASKS);"
+        "assert EnvConfig.get_choice_class('vital_sim') is E.VitalSimEnvConfig"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_observation_action_contract():
+    env = gym.make(gym_id("wipe"), goal="orange", image_size=32, max_episode_steps=5)
+    obs, info = env.reset(seed=0)
+    assert set(obs["pixels"]) == {"front", "wrist", "gelsight"}
+    for image in obs["pixels"].values():
+        assert image.shape == (32, 32, 3) and image.dtype == np.uint8
+    assert obs["agent_pos"].shape == (8,) and obs["agent_pos"].dtype == np.float32
+    np.testing.assert_allclose(np.linalg.norm(obs["agent_pos"][3:7]), 1.0, atol=1e-5)
+    assert env.action_space.shape == (7,)
+    for key in ("visual_success", "contact_success", "is_success", "contact_state", "progress"):
+        assert key in info
+    unwrapped = env.unwrapped
+    assert unwrapped.task == unwrapped.task_description == "wipe the orange marks"
+    assert env.get_wrapper_attr("_max_episode_steps") == 5
+    assert unwrapped.metadata["render_fps"] == 25
+    assert env.render().shape == (32, 96, 3)
+    steps = 0
+    while True:
+        *_, terminated, truncated, _ = env.step(env.action_space.sample())
+        steps += 1
+        if terminated or truncated:
+            break
+    assert steps == 5
+    env.close()
+
+
+def test_instructions_follow_the_paper():
+    assert INSTRUCTIONS[("wipe", "black")] == "wipe the black marks"
+    assert INSTRUCTIONS[("pipette", "yellow")] == "transfer the liquid to the yellow cup and return"
+    assert "top left corner" in INSTRUCTIONS[("insertion", "left")]
+
+
+def test_gymnasium_env_checker():
+    from gymnasium.utils.env_checker import check_env
+
+    env = VitalSimEnv("insertion", image_size=SMALL)
+    check_env(env, skip_render_check=False)
+    env.close()
+
+
+def test_seeded_determinism():
+    def rollout(seed: int) -> list[np.ndarray]:
+        env = VitalSimEnv("wipe", image_size=24)
+        obs, _ = env.reset(seed=seed)
+        expert = ScriptedExpert(env, "good", seed=seed)
+        expert.reset()
+        out = [obs["agent_pos"], obs["pixels"]["front"]]
+        for _ in range(30):
+            obs, *_ = env.step(expert.act(obs))
+            out += [obs["agent_pos"], obs["pixels"]["front"], obs["pixels"]["gelsight"]]
+        env.close()
+        return out
+
+    a, b, c = rollout(3), rollout(3), rollout(4)
+    assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+    assert not all(np.array_equal(x, y) for x, y in zip(a, c, strict=True))
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_good_experts_succeed(envs, task):
+    env = envs[task]
+    for goal in GOALS[task]:
+        results = [run_expert(env, "good", seed=seed, goal=goal) for seed in range(5)]
+        rate = np.mean([r["is_success"] for r in results])
+        assert rate >= 0.9, f"{task}/{goal}: good experts succeed in {rate:.0%} of episodes"
+        assert all(r["progress"] >= 0.99 for r in results if r["is_success"])
+
+
+@pytest.mark.parametrize(
+    ("task", "quality"),
+    [
+        ("wipe", "too_light"),
+        ("wipe", "partial"),
+        ("insertion", "misaligned"),
+        ("pipette", "too_light"),
+        ("pipette", "too_hard"),
+        ("pipette", "too_early"),
+    ],
+)
+def test_poor_contact_fails_contact_success(envs, task, quality):
+    for seed in range(2):
+        info = run_expert(envs[task], quality, seed=seed)
+        assert not info["contact_success"], f"{task}/{quality} seed {seed} reached contact success"
+        assert not info["is_success"]
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_wrong_goal_fails_visual_success(envs, task):
+    info = run_expert(envs[task], "wrong_goal", seed=0)
+    assert not info["visual_success"]
+    assert info["contact_success"], "a wrong-goal demonstration still makes good contact"
+    assert not info["is_success"]
+
+
+def test_contact_labels_track_the_phases(envs):
+    good = run_expert(envs["insertion"], "good", seed=1, goal="left")["contact_states"]
+    assert good[0] == ContactState.NO_CONTACT
+    assert ContactState.HOLDING in good and ContactState.ALIGNED in good and ContactState.JAMMED not in good
+    misaligned = run_expert(envs["insertion"], "misaligned", seed=1, goal="left")["contact_states"]
+    assert ContactState.JAMMED in misaligned and ContactState.ALIGNED not in misaligned
+    wipe = run_expert(envs["wipe"], "good", seed=1)["contact_states"]
+    assert ContactState.FIRM in wipe
+    pipette = run_expert(envs["pipette"], "good", seed=1)["contact_states"]
+    assert ContactState.HOLDING in pipette and ContactState.SQUEEZING in pipette
+
+
+def test_tactile_imprint_grows_with_force():
+    renderer = GelSightRenderer(48)
+    g = renderer.config.grid
+    # A cylinder (the peg) lying against the gel face along its rows.
+    pad_pos, pad_mat = np.zeros(3), np.eye(3).ravel()
+    peg = (GEOM_CYLINDER, np.array([0.01, 0.03, 0.0]), np.array([0.0, 0.01, 0.0]), np.eye(3).ravel())
+    gap = renderer.gap_map(pad_pos, pad_mat, [peg])
+    assert gap.shape == (g, g) and gap.min() == pytest.approx(0.0, abs=1e-6)
+    idle = renderer.render(None, 0.0).astype(float)
+    areas, energies, depths = [], [], []
+    for force in (1.0, 3.0, 6.0, 10.0, 15.0, 25.0):
+        height = renderer.height_map(gap, force)
+        image = renderer.render(gap, force).astype(float)
+        areas.append((height > 1e-5).mean())
+        depths.append(height.max())
+        energies.append(np.abs(image - idle).mean())
+    assert np.all(np.diff(depths) > 0) and np.all(np.diff(energies) > 0)
+    assert np.all(np.diff(areas) >= 0) and areas[-1] > 2 * areas[0]
+
+
+def test_grip_force_reaches_the_gel(envs):
+    """Closing harder on the peg raises the measured pad force and the imprint in the tactile image."""
+    env = envs["insertion"]
+    env.reset(seed=0)
+    peg = env.task_logic.object_pos()
+    expert = ScriptedExpert(env, "good", seed=0)
+    expert.reset()
+    for action in expert._goto([peg[0], peg[1], peg[2] + 0.02], yaw=0.0, grip=-1.0):
+        env.step(action)
+    idle = env.tactile.render(None, 0.0).astype(float)
+    forces, energies = [], []
+    for force in (3.0, 8.0, 14.0):
+        action = np.zeros(7, np.float32)
+        action[6] = grip_command(0.010, force)
+        for _ in range(6):
+            obs, *_ = env.step(action)
+        forces.append(env.contact.gel_force)
+        energies.append(np.abs(obs["pixels"]["gelsight"].astype(float) - idle).mean())
+    assert np.all(np.diff(forces) > 1.0) and np.all(np.diff(energies) > 0)
+
+
+def test_config_validation_names_the_field():
+    with pytest.raises(ValueError, match="env.task"):
+        VitalSimEnvConfig(task="cook")
+    with pytest.raises(ValueError, match="env.goal"):
+        VitalSimEnvConfig(task="insertion", goal="orange")
+    with pytest.raises(ValueError, match="quality_mix key 'sloppy'"):
+        validate_quality_mix("wipe", {"sloppy": 1.0})
+    cfg = VitalSimEnvConfig(task="pipette", goal="blue", image_size=64)
+    assert cfg.episode_length == 240 and cfg.gym_id == gym_id("pipette")
+    assert cfg.features["pixels/gelsight"].shape == (64, 64, 3)
+    assert cfg.features_map["pixels/gelsight"] == "observation.images.gelsight"
+    assert cfg.gym_kwargs["max_episode_steps"] == 240
