@@ -21,7 +21,8 @@ def _vocab() -> list[str]:
     for t in texts:
         words.update(t.lower().replace(",", " , ").split())
     letters = list(string.ascii_lowercase) + [f"##{c}" for c in string.ascii_lowercase]
-    return ["[PAD]", "[UNK]", "[CLS]", "[SEP]", "[MASK]", ",", *sorted(words), *letters]
+    specials = ["[PAD]", "[UNK]", "[CLS]", "[SEP]", "[MASK]", ","]
+    return list(dict.fromkeys([*specials, *sorted(words), *letters]))
 
 
 @pytest.fixture(scope="session")
