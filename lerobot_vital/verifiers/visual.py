@@ -233,7 +233,14 @@ class RobometerVisualVerifier(PretrainedVerifierMixin, VisualVerifier):
             self._window.clear()  # a new phase objective starts with a fresh context
         self._text = text
         ctx = self.context()
-        ctx_np = _frames_uint8(torch.stack(ctx)) if ctx else None
+        ctx_np = None
+        if ctx:
+            ctx_t = torch.stack(ctx)  # (C, 3, h, w); real frames may differ in size from decoded candidates
+            if ctx_t.shape[-2:] != frames.shape[-2:]:
+                ctx_t = nn.functional.interpolate(
+                    ctx_t, size=frames.shape[-2:], mode="bilinear", antialias=True
+                )
+            ctx_np = _frames_uint8(ctx_t)
         cand = _frames_uint8(frames.cpu())
         samples = []
         for i in range(frames.shape[0]):
