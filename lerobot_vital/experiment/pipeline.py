@@ -1,0 +1,402 @@
+"""The paper's experiment on the simulated benchmark, one resumable stage at a time.
+
+Every stage calls the project's (or LeRobot's) own command line, writes into ``<root>/<task>/<stage>``
+and is skipped when its output is complete, so re-running the same command resumes where it stopped and
+never overwrites a finished artifact. Stages, in order:
+
+``demos``        50 mixed-quality expert demonstrations (25 per goal)          lerobot-vital-record-sim
+``base``         base diffusion policy (vision-only; ``base_vt``: visuo-tactile) lerobot-train
+``rollouts``     rollouts of intermediate base checkpoints                      lerobot-vital-record-sim
+``wm_data``      demonstrations + rollouts merged into one dataset              lerobot aggregate_datasets
+``world_model``  joint world model (+ vision-only / tactile-only ablations)     lerobot-vital-train-world-model
+``verifiers``    progress reward model + tactile alignment head                 lerobot-vital-train-verifiers
+``eval_models``  world-model metrics and verifier preference accuracy           lerobot-vital-eval-*
+``eval``         every steering method, 10 trials per goal, fixed seeds          lerobot-eval
+``report``       tables, plots and JSON in ``benchmarks/results``              lerobot_vital.experiment.report
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shlex
+import shutil
+import subprocess
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from lerobot_vital.experiment.base_policy import lerobot_train_policy_args
+
+logger = logging.getLogger(__name__)
+
+STAGES = (
+    "demos",
+    "base",
+    "base_vt",
+    "rollouts",
+    "wm_data",
+    "world_model",
+    "ablations",
+    "verifiers",
+    "eval_models",
+    "eval",
+    "report",
+)
+GOALS = {"wipe": ("orange", "black"), "insertion": ("left", "right"), "pipette": ("yellow", "blue")}
+
+#: method name -> (vital_steered mode, lookahead horizon, base policy variant)
+METHODS: dict[str, tuple[str, int, str]] = {
+    "base": ("base", 16, "base"),
+    "visual_lookahead_8": ("visual_lookahead", 8, "base"),
+    "visual_lookahead_16": ("visual_lookahead", 16, "base"),
+    "tactile_sampling": ("tactile_sampling", 16, "base"),
+    "tactile_guidance": ("tactile_guidance", 16, "base"),
+    "naive_fusion": ("naive_fusion", 16, "base"),
+    "vital": ("vital", 16, "base"),
+    "base_vt": ("base", 16, "base_vt"),
+    "vital_vt": ("vital", 16, "base_vt"),
+}
+REPO_ROOT = Path(__file__).resolve().parents[2]
+
+
+@dataclass
+class ExperimentConfig:
+    """Run (or resume) the simulated experiment. Defaults reproduce the paper's protocol on 3 tasks.
+
+    Attributes:
+        root: where datasets, checkpoints and evaluation outputs go (outside git).
+        tasks: tasks to run: wipe, insertion, pipette.
+        stages: stages to run, in pipeline order (see the module docstring); default all.
+        methods: methods evaluated in the ``eval`` stage (keys of ``METHODS``).
+        image_size: side of every camera and tactile image.
+        num_demos: expert demonstrations per task (half per goal).
+        rollouts_per_checkpoint / rollout_checkpoints: world-model data from intermediate base checkpoints
+            (the paper uses about 250 rollouts).
+        base_steps / base_batch_size / base_save_freq: lerobot-train schedule of the base policy.
+        world_model_config / world_model_ablations: world-model YAML configs (joint, then ablations).
+        trials_per_goal: evaluation episodes per goal and method (paper: 10).
+        eval_seed: first lerobot-eval seed; the same seeds for every method.
+        num_candidates: N of the steered methods.
+        device: torch device for training and evaluation.
+        results_dir: where the report stage writes JSON, markdown and PNGs.
+        push_to_hub / hub_namespace: upload datasets and models (``<namespace>/vital-sim-<task>-<what>``).
+    """
+
+    root: str = "/work/vital_runs"
+    tasks: list[str] = field(default_factory=lambda: ["wipe", "insertion", "pipette"])
+    stages: list[str] = field(default_factory=lambda: list(STAGES))
+    methods: list[str] = field(default_factory=lambda: list(METHODS))
+    image_size: int = 64
+    num_demos: int = 50
+    rollouts_per_checkpoint: int = 50
+    rollout_checkpoints: int = 5
+    base_steps: int = 30000
+    base_batch_size: int = 32
+    base_save_freq: int = 250
+    world_model_config: str = "configs/world_model/sim.yaml"
+    world_model_ablations: list[str] = field(
+        default_factory=lambda: [
+            "configs/world_model/sim_vision_only.yaml",
+            "configs/world_model/sim_tactile_only.yaml",
+        ]
+    )
+    trials_per_goal: int = 10
+    eval_seed: int = 100000
+    num_candidates: int = 10
+    device: str = "cpu"
+    results_dir: str = "benchmarks/results"
+    push_to_hub: bool = False
+    hub_namespace: str | None = None
+
+    def __post_init__(self) -> None:
+        for t in self.tasks:
+            if t not in GOALS:
+                raise ValueError(f"tasks: unknown task {t!r}; expected some of {list(GOALS)}")
+        for s in self.stages:
+            if s not in STAGES:
+                raise ValueError(f"stages: unknown stage {s!r}; expected some of {list(STAGES)}")
+        for m in self.methods:
+            if m not in METHODS:
+                raise ValueError(f"methods: unknown method {m!r}; expected some of {list(METHODS)}")
+        if self.push_to_hub and not self.hub_namespace:
+            raise ValueError("push_to_hub=true needs hub_namespace")
+
+
+def _bin(name: str) -> str:
+    """A console script of this environment (falls back to PATH)."""
+    local = Path(sys.executable).parent / name
+    return str(local) if local.exists() else (shutil.which(name) or name)
+
+
+def run(cmd: list[str], log: Path, cwd: Path = REPO_ROOT) -> None:
+    """Run a stage command, teeing output to ``log``; raise with the log's tail on failure."""
+    log.parent.mkdir(parents=True, exist_ok=True)
+    logger.info("$ %s", shlex.join(cmd))
+    env = {**os.environ, "HF_HUB_OFFLINE": os.environ.get("HF_HUB_OFFLINE", "1")}
+    env.setdefault("MUJOCO_GL", "egl")
+    with open(log, "a") as f:
+        f.write(f"$ {shlex.join(cmd)}\n")
+        f.flush()
+        proc = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, cwd=cwd, env=env)
+    if proc.returncode:
+        tail = log.read_text().splitlines()[-25:]
+        raise RuntimeError(f"stage command failed ({proc.returncode}): {shlex.join(cmd)}\n" + "\n".join(tail))
+
+
+class TaskRun:
+    """Paths and stage implementations of one task."""
+
+    def __init__(self, cfg: ExperimentConfig, task: str) -> None:
+        self.cfg, self.task = cfg, task
+        self.dir = Path(cfg.root) / task
+        self.demos = self.dir / "demos"
+        self.wm_data = self.dir / "wm_data"
+        self.logs = self.dir / "logs"
+
+    # --- helpers ----------------------------------------------------------------------------------
+    def repo(self, what: str) -> str:
+        return f"{self.cfg.hub_namespace or 'local'}/vital-sim-{self.task}-{what}"
+
+    def base_dir(self, variant: str = "base") -> Path:
+        return self.dir / ("base_policy" if variant == "base" else "base_policy_vt")
+
+    def base_checkpoint(self, variant: str = "base") -> Path:
+        return self.base_dir(variant) / "checkpoints" / "last" / "pretrained_model"
+
+    def world_model(self, name: str = "joint") -> Path:
+        return self.dir / "world_model" / name / "pretrained_model"
+
+    def verifier(self, kind: str) -> Path:
+        return self.dir / "verifiers" / kind
+
+    @staticmethod
+    def dataset_done(root: Path, episodes: int) -> bool:
+        info = root / "meta" / "info.json"
+        return info.is_file() and json.loads(info.read_text()).get("total_episodes", 0) >= episodes
+
+    def record(self, root: Path, episodes: int, seed: int, policy: Path | None = None) -> None:
+        if self.dataset_done(root, episodes):
+            return
+        cmd = [
+            _bin("lerobot-vital-record-sim"),
+            f"--task={self.task}",
+            f"--num_episodes={episodes}",
+            f"--image_size={self.cfg.image_size}",
+            f"--root={root}",
+            f"--repo_id={self.repo(root.name)}",
+            f"--seed={seed}",
+            f"--push_to_hub={str(self.cfg.push_to_hub).lower()}",
+        ]
+        if policy is not None:
+            cmd += [f"--policy_path={policy}", f"--policy_device={self.cfg.device}"]
+        run(cmd, self.logs / f"{root.name}.log")
+
+    # --- stages -----------------------------------------------------------------------------------
+    def stage_demos(self) -> None:
+        self.record(self.demos, self.cfg.num_demos, seed=0)
+
+    def _train_base(self, variant: str) -> None:
+        out = self.base_dir(variant)
+        done = out / "checkpoints" / f"{self.cfg.base_steps:06d}"
+        if done.exists():
+            return
+        log = self.logs / f"{out.name}.log"
+        last = self.base_checkpoint(variant)
+        if last.exists():  # resume from the last complete checkpoint
+            cmd = [_bin("lerobot-train"), f"--config_path={last / 'train_config.json'}", "--resume=true"]
+        else:
+            if out.exists():  # started but never reached a checkpoint: nothing to keep
+                shutil.rmtree(out)
+            cmd = [
+                _bin("lerobot-train"),
+                *lerobot_train_policy_args(self.cfg.image_size, visuo_tactile=variant == "base_vt"),
+                f"--policy.device={self.cfg.device}",
+                f"--dataset.repo_id={self.repo('demos')}",
+                f"--dataset.root={self.demos}",
+                f"--output_dir={out}",
+                f"--steps={self.cfg.base_steps}",
+                f"--batch_size={self.cfg.base_batch_size}",
+                f"--save_freq={self.cfg.base_save_freq}",
+                "--log_freq=50",
+                "--num_workers=1",
+                "--wandb.enable=false",
+                "--seed=1000",
+            ]
+            if self.cfg.push_to_hub:
+                cmd += ["--policy.push_to_hub=true", f"--policy.repo_id={self.repo(out.name)}"]
+        run(cmd, log)
+
+    def stage_base(self) -> None:
+        self._train_base("base")
+
+    def stage_base_vt(self) -> None:
+        self._train_base("base_vt")
+
+    def checkpoints(self) -> list[Path]:
+        ckpt_root = self.base_dir() / "checkpoints"
+        steps = sorted(p for p in ckpt_root.iterdir() if p.name.isdigit()) if ckpt_root.exists() else []
+        if not steps:
+            raise FileNotFoundError(
+                f"no base-policy checkpoints under {ckpt_root}: run the 'base' stage first"
+            )
+        k = min(self.cfg.rollout_checkpoints, len(steps))
+        picks = [steps[round(i * (len(steps) - 1) / max(k - 1, 1))] for i in range(k)]
+        return list(dict.fromkeys(picks))
+
+    def rollout_roots(self) -> list[Path]:
+        return [self.dir / "rollouts" / f"step_{c.name}" for c in self.checkpoints()]
+
+    def stage_rollouts(self) -> None:
+        for i, (ckpt, root) in enumerate(zip(self.checkpoints(), self.rollout_roots(), strict=True)):
+            self.record(
+                root,
+                self.cfg.rollouts_per_checkpoint,
+                seed=10_000 * (i + 1),
+                policy=ckpt / "pretrained_model",
+            )
+
+    def stage_wm_data(self) -> None:
+        from lerobot_vital.experiment.datasets import merge_datasets
+
+        sources = [self.demos, *self.rollout_roots()]
+        total = sum(json.loads((s / "meta" / "info.json").read_text())["total_episodes"] for s in sources)
+        if self.dataset_done(self.wm_data, total):
+            return
+        merge_datasets(sources, self.wm_data, self.repo("wm_data"))
+
+    def _train_world_model(self, config: str, name: str) -> None:
+        if (self.world_model(name) / "config.json").is_file():
+            return
+        run(
+            [
+                _bin("lerobot-vital-train-world-model"),
+                f"--config_path={config}",
+                f"--dataset_root={self.wm_data}",
+                f"--repo_id={self.repo('wm_data')}",
+                f"--output_dir={self.dir / 'world_model' / name}",
+                f"--push_to_hub={str(self.cfg.push_to_hub).lower()}",
+                *([f"--hub_repo_id={self.repo('world-model-' + name)}"] if self.cfg.push_to_hub else []),
+            ],
+            self.logs / f"world_model_{name}.log",
+        )
+
+    def stage_world_model(self) -> None:
+        self._train_world_model(self.cfg.world_model_config, "joint")
+
+    def stage_ablations(self) -> None:
+        for config in self.cfg.world_model_ablations:
+            self._train_world_model(config, Path(config).stem.removeprefix("sim_"))
+
+    def stage_verifiers(self) -> None:
+        if (self.verifier("visual") / "config.json").is_file() and (
+            self.verifier("tactile") / "config.json"
+        ).is_file():
+            return
+        run(
+            [
+                _bin("lerobot-vital-train-verifiers"),
+                f"--dataset_root={self.wm_data}",
+                f"--repo_id={self.repo('wm_data')}",
+                f"--world_model={self.world_model()}",
+                f"--output_dir={self.dir / 'verifiers'}",
+                f"--device={self.cfg.device}",
+            ],
+            self.logs / "verifiers.log",
+        )
+
+    def stage_eval_models(self) -> None:
+        wm_eval = self.dir / "world_model" / "eval"
+        for name in ["joint", *[Path(c).stem.removeprefix("sim_") for c in self.cfg.world_model_ablations]]:
+            out = wm_eval / name
+            if (out / "metrics.json").is_file() or not (self.world_model(name) / "config.json").is_file():
+                continue
+            run(
+                [
+                    _bin("lerobot-vital-eval-world-model"),
+                    f"--model_path={self.world_model(name)}",
+                    f"--dataset_root={self.wm_data}",
+                    f"--repo_id={self.repo('wm_data')}",
+                    f"--output_dir={out}",
+                ],
+                self.logs / f"eval_world_model_{name}.log",
+            )
+        out = self.dir / "verifiers" / "eval"
+        if not (out / "results.json").is_file():
+            run(
+                [
+                    _bin("lerobot-vital-eval-verifiers"),
+                    f"--visual={self.verifier('visual')}",
+                    f"--tactile={self.verifier('tactile')}",
+                    f"--world_model={self.world_model()}",
+                    f"--dataset_root={self.wm_data}",
+                    f"--repo_id={self.repo('wm_data')}",
+                    f"--output_dir={out}",
+                    f"--phase_plans=[{REPO_ROOT / 'configs' / 'phase_plans' / (self.task + '.yaml')}]",
+                ],
+                self.logs / "eval_verifiers.log",
+            )
+
+    def eval_dir(self, method: str, goal: str) -> Path:
+        return self.dir / "eval" / method / goal
+
+    def stage_eval(self) -> None:
+        for method in self.cfg.methods:
+            mode, horizon, variant = METHODS[method]
+            if not self.base_checkpoint(variant).exists():
+                logger.warning("skipping %s on %s: no %s checkpoint", method, self.task, variant)
+                continue
+            for goal in GOALS[self.task]:
+                out = self.eval_dir(method, goal)
+                if (out / "eval_info.json").is_file():
+                    continue
+                if out.exists():
+                    shutil.rmtree(out)  # an interrupted evaluation: redo it whole
+                out.parent.mkdir(parents=True, exist_ok=True)
+                run(self.eval_command(method, goal, out), self.logs / f"eval_{method}_{goal}.log")
+
+    def eval_command(self, method: str, goal: str, out: Path) -> list[str]:
+        mode, horizon, variant = METHODS[method]
+        cmd = [
+            _bin("lerobot-eval"),
+            "--policy.type=vital_steered",
+            f"--policy.base_policy_path={self.base_checkpoint(variant)}",
+            f"--policy.mode={mode}",
+            f"--policy.lookahead_horizon={horizon}",
+            f"--policy.num_candidates={self.cfg.num_candidates}",
+            f"--policy.phase_plan_path={REPO_ROOT / 'configs' / 'phase_plans' / (self.task + '.yaml')}",
+            f"--policy.trace_path={out}.trace.jsonl",
+            f"--policy.device={self.cfg.device}",
+            "--policy.push_to_hub=false",
+            "--env.type=vital_sim",
+            f"--env.task={self.task}",
+            f"--env.goal={goal}",
+            f"--env.image_size={self.cfg.image_size}",
+            f"--env.episode_log={out}.episodes.jsonl",
+            f"--eval.n_episodes={self.cfg.trials_per_goal}",
+            "--eval.batch_size=1",
+            f"--seed={self.cfg.eval_seed}",
+            f"--output_dir={out}",
+        ]
+        if mode != "base":
+            cmd += [
+                f"--policy.world_model_path={self.world_model()}",
+                f"--policy.visual_verifier_path={self.verifier('visual')}",
+                f"--policy.tactile_verifier_path={self.verifier('tactile')}",
+            ]
+        return cmd
+
+
+def run_experiment(cfg: ExperimentConfig) -> None:
+    """Run the requested stages for every task, in pipeline order; ``report`` runs once at the end."""
+    for task in cfg.tasks:
+        tr = TaskRun(cfg, task)
+        for stage in STAGES:
+            if stage in cfg.stages and stage != "report":
+                logger.info("[%s] stage %s", task, stage)
+                getattr(tr, f"stage_{stage}")()
+    if "report" in cfg.stages:
+        from lerobot_vital.experiment.report import write_report
+
+        write_report(cfg)

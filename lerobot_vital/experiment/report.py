@@ -1,0 +1,149 @@
+"""Reports of the simulated experiment: success (Fig. 3), runtime (Table 3), verifiers (Table 2), WM (App. D).
+
+Reads only what the pipeline wrote (per-episode logs of the env, steering traces, eval JSONs) and writes
+``experiment.json``, ``experiment.md`` and ``success.png`` into the results directory.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import statistics
+from pathlib import Path
+
+from lerobot_vital.experiment.pipeline import GOALS, METHODS, ExperimentConfig, TaskRun
+from lerobot_vital.steering.timing import STAGES
+
+
+def binomial_se(successes: int, n: int) -> float:
+    """Standard error of a success rate, in percentage points."""
+    if n == 0:
+        return float("nan")
+    p = successes / n
+    return 100.0 * math.sqrt(p * (1 - p) / n)
+
+
+def read_jsonl(path: Path) -> list[dict]:
+    return (
+        [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.is_file() else []
+    )
+
+
+def method_success(tr: TaskRun, method: str) -> dict | None:
+    """Overall / visual / contact success over both goals of a task, or None if not evaluated."""
+    episodes = []
+    for goal in GOALS[tr.task]:
+        out = tr.eval_dir(method, goal)
+        if not (out / "eval_info.json").is_file():
+            return None
+        episodes += read_jsonl(Path(f"{out}.episodes.jsonl"))
+    if not episodes:
+        return None
+    n = len(episodes)
+    row = {"n": n}
+    for key, name in (
+        ("is_success", "overall"),
+        ("visual_success", "visual"),
+        ("contact_success", "contact"),
+    ):
+        k = sum(bool(e[key]) for e in episodes)
+        row[name] = 100.0 * k / n
+        row[f"{name}_se"] = binomial_se(k, n)
+    return row
+
+
+def method_runtime(tr: TaskRun, method: str) -> dict | None:
+    """Median milliseconds per stage over all steering steps of a method."""
+    records = []
+    for goal in GOALS[tr.task]:
+        records += read_jsonl(Path(f"{tr.eval_dir(method, goal)}.trace.jsonl"))
+    if not records:
+        return None
+    return {k: statistics.median(r["timing_ms"].get(k, 0.0) for r in records) for k in STAGES} | {
+        "steps": len(records)
+    }
+
+
+def _maybe_json(path: Path) -> dict | None:
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+def collect(cfg: ExperimentConfig) -> dict:
+    out: dict = {"tasks": {}}
+    for task in cfg.tasks:
+        tr = TaskRun(cfg, task)
+        out["tasks"][task] = {
+            "success": {m: r for m in METHODS if (r := method_success(tr, m)) is not None},
+            "runtime_ms": {m: r for m in METHODS if (r := method_runtime(tr, m)) is not None},
+            "verifiers": _maybe_json(tr.dir / "verifiers" / "eval" / "results.json"),
+            "world_model": {
+                p.parent.name: json.loads(p.read_text())
+                for p in sorted((tr.dir / "world_model" / "eval").glob("*/metrics.json"))
+            },
+        }
+    return out
+
+
+def _success_table(data: dict) -> list[str]:
+    lines = ["| task | method | overall | visual | contact | n |", "|---|---|---|---|---|---|"]
+    for task, d in data["tasks"].items():
+        for m, r in d["success"].items():
+            cells = [f"{r[k]:.0f} ± {r[k + '_se']:.0f}" for k in ("overall", "visual", "contact")]
+            lines.append(f"| {task} | {m} | " + " | ".join(cells) + f" | {r['n']} |")
+    return lines
+
+
+def _runtime_table(data: dict) -> list[str]:
+    lines = ["| task | method | " + " | ".join(STAGES) + " |", "|---|---|" + "---|" * len(STAGES)]
+    for task, d in data["tasks"].items():
+        for m, r in d["runtime_ms"].items():
+            lines.append(f"| {task} | {m} | " + " | ".join(f"{r[k]:.0f}" for k in STAGES) + " |")
+    return lines
+
+
+def plot_success(data: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks = [t for t, d in data["tasks"].items() if d["success"]]
+    if not tasks:
+        return
+    methods = [m for m in METHODS if any(m in data["tasks"][t]["success"] for t in tasks)]
+    fig, ax = plt.subplots(figsize=(2.2 + 1.6 * len(tasks), 3.2))
+    width = 0.8 / len(methods)
+    for i, m in enumerate(methods):
+        vals = [data["tasks"][t]["success"].get(m, {}).get("overall", 0.0) for t in tasks]
+        errs = [data["tasks"][t]["success"].get(m, {}).get("overall_se", 0.0) for t in tasks]
+        ax.bar([j + i * width for j in range(len(tasks))], vals, width, yerr=errs, label=m, capsize=2)
+    ax.set_xticks([j + 0.4 - width / 2 for j in range(len(tasks))], tasks)
+    ax.set_ylabel("overall success (%)")
+    ax.set_ylim(0, 105)
+    ax.legend(fontsize=7, ncols=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=150)
+    plt.close(fig)
+
+
+def write_report(cfg: ExperimentConfig, machine: str | None = None) -> dict:
+    import platform
+
+    data = collect(cfg)
+    data["machine"] = machine or f"{platform.machine()} CPU, device={cfg.device}"
+    results = Path(cfg.results_dir)
+    results.mkdir(parents=True, exist_ok=True)
+    (results / "experiment.json").write_text(json.dumps(data, indent=2))
+    md = [
+        "# Simulated experiment",
+        "",
+        f"Machine: {data['machine']}",
+        "",
+        "## Success (%, ± binomial s.e.)",
+        "",
+    ]
+    md += _success_table(data) + ["", "## Runtime per steering step (median ms)", ""] + _runtime_table(data)
+    (results / "experiment.md").write_text("\n".join(md) + "\n")
+    plot_success(data, results / "success.png")
+    print("\n".join(md))
+    return data

@@ -1,0 +1,27 @@
+"""``lerobot-vital-experiment``: the paper's experiment on the simulated benchmark, resumable stage by stage.
+
+    lerobot-vital-experiment --tasks='[wipe]' --stages='[demos,base]'
+    lerobot-vital-experiment --tasks='[wipe]' --stages='[eval,report]' --methods='[base,vital]'
+
+See ``lerobot_vital.experiment.pipeline`` for the stages and their outputs.
+"""
+
+import logging
+
+import draccus
+
+from lerobot_vital.experiment.pipeline import ExperimentConfig, run_experiment
+
+
+@draccus.wrap()
+def experiment(cfg: ExperimentConfig) -> None:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
+    run_experiment(cfg)
+
+
+def main() -> None:
+    experiment()
+
+
+if __name__ == "__main__":
+    main()
