@@ -1,0 +1,141 @@
+"""End to end: ``lerobot-eval --policy.type=vital_steered`` on the simulated benchmark, and ``--policy.path``."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from lerobot_vital.world_model import (
+    DecoderConfig,
+    DynamicsConfig,
+    EncoderConfig,
+    VitalWorldModel,
+    VitalWorldModelConfig,
+)
+
+SIZE = 32
+PLAN = Path(__file__).parents[2] / "configs" / "phase_plans" / "wipe.yaml"
+
+
+@pytest.fixture(scope="module")
+def components(tmp_path_factory):
+    """Tiny random-weight base policy, world model and verifiers of the real classes, saved to disk."""
+    from toys import FRONT, WRIST, make_tiny_diffusion_policy
+
+    from lerobot_vital.verifiers import (
+        TactileAlignmentConfig,
+        TactileAlignmentVerifier,
+        VitalProgressConfig,
+        VitalProgressRewardModel,
+    )
+
+    root = tmp_path_factory.mktemp("e2e")
+    import toys
+
+    toys.IMAGE_SIZE = SIZE
+    base = make_tiny_diffusion_policy(root / "base", cameras=(FRONT, WRIST))
+    enc = dict(
+        type="trainable", image_size=SIZE, channels=16, num_downsamples=2, num_res_blocks=1, embed_dim=16
+    )
+    dec = dict(channels=16, num_res_blocks=1, res_channels=8, upsample_factors=[2, 2])
+    wm = VitalWorldModel(
+        VitalWorldModelConfig(
+            image_size=SIZE,
+            rgb_encoder=EncoderConfig(**enc),
+            tactile_encoder=EncoderConfig(**enc),
+            dynamics=DynamicsConfig(
+                proj_dim=16,
+                action_hidden_dim=16,
+                action_emb_dim=8,
+                depth=1,
+                num_heads=2,
+                head_dim=8,
+                mlp_dim=32,
+                dropout=0.0,
+            ),
+            rgb_decoder=DecoderConfig(**dec),
+            tactile_decoder=DecoderConfig(**dec),
+        )
+    )
+    wm.save_pretrained(root / "wm")
+    VitalProgressRewardModel(VitalProgressConfig(image_size=SIZE, channels=(8, 16))).save_pretrained(
+        root / "visual"
+    )
+    TactileAlignmentVerifier(
+        TactileAlignmentConfig(latent_dim=16, hidden_dim=16, num_layers=1)
+    ).save_pretrained(root / "tactile")
+    torch.manual_seed(0)
+    return root, base
+
+
+def _eval(args, out: Path):
+    cmd = [
+        str(Path(sys.executable).parent / "lerobot-eval"),
+        *args,
+        "--env.type=vital_sim",
+        "--env.task=wipe",
+        "--env.goal=orange",
+        f"--env.image_size={SIZE}",
+        "--env.episode_length=16",
+        "--eval.n_episodes=1",
+        "--eval.batch_size=1",
+        "--seed=7",
+        f"--output_dir={out}",
+    ]
+    proc = subprocess.run(
+        cmd,
+        capture_output=True,
+        text=True,
+        timeout=900,
+        env={**__import__("os").environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": "egl"},
+    )
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    return json.loads((out / "eval_info.json").read_text())
+
+
+@pytest.mark.slow
+def test_lerobot_eval_vital_steered_and_saved_policy(components, tmp_path):
+    root, base = components
+    trace = tmp_path / "trace.jsonl"
+    info = _eval(
+        [
+            "--policy.type=vital_steered",
+            f"--policy.base_policy_path={base}",
+            f"--policy.world_model_path={root / 'wm'}",
+            f"--policy.visual_verifier_path={root / 'visual'}",
+            f"--policy.tactile_verifier_path={root / 'tactile'}",
+            f"--policy.phase_plan_path={PLAN}",
+            "--policy.num_candidates=3",
+            f"--policy.trace_path={trace}",
+            "--policy.device=cpu",
+        ],
+        tmp_path / "eval",
+    )
+    assert info["overall"]["n_episodes"] == 1
+    records = [json.loads(line) for line in trace.read_text().splitlines()]
+    assert len(records) == 2  # 16 steps = 2 steered chunks of 8
+    assert (
+        records[0]["visual_text"] == "wipe the orange marks"
+        and records[0]["tactile_text"] == "wipe the board"
+    )
+    assert len(records[0]["visual_scores"]) == 3 and len(records[0]["edit_rewards"]) == 4
+
+    # Save the steered policy and evaluate it again through --policy.path.
+    from lerobot_vital import VitalSteeredConfig, VitalSteeredPolicy
+
+    cfg = VitalSteeredConfig(
+        base_policy_path=str(base),
+        world_model_path=str(root / "wm"),
+        visual_verifier_path=str(root / "visual"),
+        tactile_verifier_path=str(root / "tactile"),
+        phase_plan_path=str(PLAN),
+        num_candidates=3,
+        device="cpu",
+        push_to_hub=False,
+    )
+    VitalSteeredPolicy(cfg).save_pretrained(tmp_path / "saved")
+    info = _eval([f"--policy.path={tmp_path / 'saved'}"], tmp_path / "eval_saved")
+    assert info["overall"]["n_episodes"] == 1
