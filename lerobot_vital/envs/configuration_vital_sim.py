@@ -32,6 +32,8 @@ class VitalSimEnvConfig(EnvConfig):
         episode_length: step limit; None uses the task default (wipe 150, insertion 150, pipette 240).
         fps: control rate (Hz); fixed by the simulator's 25 Hz control loop.
         render_mode: `rgb_array` (front | wrist | tactile side by side, for lerobot-eval videos).
+        episode_log: JSON-lines file that receives one record per finished episode (seed, goal, visual /
+            contact / overall success, progress), since lerobot-eval's `eval_info.json` keeps only success.
     """
 
     task: str = "wipe"
@@ -40,6 +42,7 @@ class VitalSimEnvConfig(EnvConfig):
     episode_length: int | None = None
     fps: int = 25
     render_mode: str = "rgb_array"
+    episode_log: str | None = None
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(default_factory=dict)
 
@@ -85,5 +88,6 @@ class VitalSimEnvConfig(EnvConfig):
             "image_size": self.image_size,
             "episode_length": self.episode_length,
             "render_mode": self.render_mode,
+            "episode_log": self.episode_log,
             "max_episode_steps": self.episode_length,
         }

@@ -12,6 +12,7 @@ finger targets from fully open to fully closed, so the grip force is continuous.
 
 from __future__ import annotations
 
+import json
 import os
 
 import gymnasium as gym
@@ -49,6 +50,7 @@ class VitalSimEnv(gym.Env):
         image_size: int = 96,
         episode_length: int | None = None,
         render_mode: str | None = "rgb_array",
+        episode_log: str | None = None,
     ):
         if task not in TASKS:
             raise ValueError(f"task={task!r}: expected one of {TASKS}")
@@ -102,6 +104,9 @@ class VitalSimEnv(gym.Env):
         self._images: dict[str, np.ndarray] = {}
         self._step = 0
         self.goal = GOALS[task][0]
+        self.episode_log = episode_log
+        self._episode_seed: int | None = None
+        self._logged = False
 
     # --- LeRobot-facing attributes -------------------------------------------------------------------
     @property
@@ -116,6 +121,7 @@ class VitalSimEnv(gym.Env):
     # --- gym API ---------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
+        self._episode_seed, self._logged = seed, False
         goal = (options or {}).get("goal", self.goal_mode)
         if goal == "random":
             goal = GOALS[self.task_name][int(self.np_random.integers(2))]
@@ -163,7 +169,24 @@ class VitalSimEnv(gym.Env):
         terminated = bool(info["is_success"])
         truncated = self._step >= self._max_episode_steps
         reward = float(info["is_success"])
+        if (terminated or truncated) and self.episode_log and not self._logged:
+            self._log_episode(info)
         return self._observe(), reward, terminated, truncated, info
+
+    def _log_episode(self, info: dict) -> None:
+        """Append the episode's outcome to `episode_log` (lerobot-eval keeps only `is_success`)."""
+        record = {
+            "task": self.task_name,
+            "goal": self.goal,
+            "instruction": self.task_description,
+            "seed": self._episode_seed,
+            "steps": self._step,
+            **{k: bool(info[k]) for k in ("visual_success", "contact_success", "is_success")},
+            "progress": float(info["progress"]),
+        }
+        with open(self.episode_log, "a") as f:
+            f.write(json.dumps(record) + "\n")
+        self._logged = True
 
     def render(self) -> np.ndarray:
         """(S, 3S, 3) uint8: front | wrist | gelsight of the latest observation."""

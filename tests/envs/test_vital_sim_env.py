@@ -210,3 +210,22 @@ def test_config_validation_names_the_field():
     assert cfg.features["pixels/gelsight"].shape == (64, 64, 3)
     assert cfg.features_map["pixels/gelsight"] == "observation.images.gelsight"
     assert cfg.gym_kwargs["max_episode_steps"] == 240
+
+
+def test_episode_log_records_each_outcome_once(tmp_path):
+    log = tmp_path / "episodes.jsonl"
+    env = VitalSimEnv("wipe", "black", image_size=16, episode_length=12, episode_log=str(log))
+    for seed in (5, 6):
+        env.reset(seed=seed)
+        done = False
+        while not done:
+            _, _, terminated, truncated, info = env.step(np.zeros(7, np.float32))
+            done = terminated or truncated
+    env.close()
+    import json
+
+    rows = [json.loads(line) for line in log.read_text().splitlines()]
+    assert [r["seed"] for r in rows] == [5, 6]
+    assert all(r["goal"] == "black" and r["steps"] == 12 and r["is_success"] is False for r in rows)
+    assert rows[-1]["visual_success"] == info["visual_success"]
+    assert rows[-1]["contact_success"] == info["contact_success"]
