@@ -64,6 +64,11 @@ class EvalVerifiersConfig:
     phase_plans: list[str] = field(default_factory=list)
     batch_size: int = 64
     device: str = "cpu"
+    #: CPU threads for torch (0 = torch's default; on a shared CPU one thread avoids oversubscription).
+    torch_threads: int = 1
+    #: instead of scoring, merge the preference_accuracy.json of earlier runs (one per task, each with its
+    #: own dataset, world model and verifiers) into one table in output_dir.
+    merge: list[str] = field(default_factory=list)
 
 
 def _episodes_to_eval(cfg: EvalVerifiersConfig, all_eps: list[int]) -> list[int]:
@@ -97,12 +102,15 @@ def _load_plans(files: list[str]) -> dict:
 
 def run(cfg: EvalVerifiersConfig, world_model: LatentWorldModel | None = None) -> dict:
     """Run with ``cfg``; ``world_model`` (any LatentWorldModel) replaces loading ``cfg.world_model``."""
+    if cfg.merge:
+        return merge_results(cfg.merge, Path(cfg.output_dir))
     bad = set(cfg.sources) - {"gt", "pred"}
     if bad:
         raise ValueError(f"sources: unknown {sorted(bad)}; use gt and/or pred")
     torch.manual_seed(cfg.seed)
+    if cfg.torch_threads > 0:
+        torch.set_num_threads(cfg.torch_threads)
     out = Path(cfg.output_dir)
-    out.mkdir(parents=True, exist_ok=True)
     if world_model is None:
         world_model = load_world_model_or_none(cfg.world_model, cfg.device)
     if world_model is None and ("pred" in cfg.sources or cfg.tactile):
@@ -150,11 +158,10 @@ def run(cfg: EvalVerifiersConfig, world_model: LatentWorldModel | None = None) -
         names["tactile"] = f"Tactile ({type(tactile).__name__})"
     table = format_table(results, names)
     print(table)
+    out.mkdir(parents=True, exist_ok=True)
     (out / "table.md").write_text(table)
-    payload = {"config": draccus.encode(cfg), "episodes": episode_ids, "results": results}
-    (out / "preference_accuracy.json").write_text(
-        json.dumps(payload, indent=2, default=lambda x: None if isinstance(x, float) and math.isnan(x) else x)
-    )
+    payload = {"config": draccus.encode(cfg), "episodes": episode_ids, "names": names, "results": results}
+    (out / "preference_accuracy.json").write_text(json.dumps(_finite(payload), indent=2))
 
     for family in sorted({task_family(ep.task) for ep in episodes}):
         idx = next(i for i, ep in enumerate(episodes) if task_family(ep.task) == family)
@@ -167,6 +174,50 @@ def run(cfg: EvalVerifiersConfig, world_model: LatentWorldModel | None = None) -
         )
     logger.info("wrote %s", out)
     return payload
+
+
+def _finite(obj):
+    """NaN -> None, so the JSON is strict."""
+    if isinstance(obj, float):
+        return None if math.isnan(obj) else obj
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    return obj
+
+
+def merge_results(files: list[str], out: Path) -> dict:
+    """One table from several runs' ``preference_accuracy.json`` (tasks must not repeat)."""
+    merged: dict = {}
+    names: dict = {}
+    for f in files:
+        path = Path(f)
+        if not path.is_file():
+            raise FileNotFoundError(f"merge: {path} not found")
+        payload = json.loads(path.read_text())
+        for family, res in payload["results"].items():
+            if family == "average":
+                continue
+            if family in merged:
+                raise ValueError(f"merge: task {family!r} appears in more than one file ({path})")
+            merged[family] = res
+        names.update(payload.get("names", {}))
+    average: dict = {}
+    for modality in ("visual", "tactile"):
+        for source in ("gt", "pred"):
+            accs = [r[modality][source]["accuracy"] for r in merged.values() if source in r.get(modality, {})]
+            accs = [a for a in accs if a is not None and not math.isnan(a)]
+            if accs:
+                average.setdefault(modality, {})[source] = {"accuracy": sum(accs) / len(accs)}
+    merged["average"] = average
+    table = format_table(merged, names or {"visual": "Visual", "tactile": "Tactile"})
+    print(table)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "table.md").write_text(table)
+    result = {"merged_from": files, "names": names, "results": merged}
+    (out / "preference_accuracy.json").write_text(json.dumps(result, indent=2))
+    return result
 
 
 @draccus.wrap()

@@ -46,9 +46,9 @@ class ProgressTrainArgs:
     #: frames are resized to this square size.
     image_size: int = 64
     #: output channels of the stride-2 conv stages.
-    channels: list[int] = field(default_factory=lambda: [32, 64, 128, 128])
+    channels: list[int] = field(default_factory=lambda: [16, 32, 64, 64])
     hidden_dim: int = 256
-    steps: int = 3000
+    steps: int = 1000
     batch_size: int = 64
     learning_rate: float = 1e-3
     #: goal-direction target reached by the region the robot went to (see episode_progress_targets).
@@ -100,6 +100,8 @@ class TrainVerifiersConfig:
     num_val_episodes: int = 30
     seed: int = 42
     device: str = "cpu"
+    #: CPU threads for torch (0 = torch's default; on a shared CPU one thread avoids oversubscription).
+    torch_threads: int = 1
     progress: ProgressTrainArgs = field(default_factory=ProgressTrainArgs)
     tactile: TactileTrainArgs = field(default_factory=TactileTrainArgs)
     #: upload the trained verifiers to these Hub repos (empty = no upload).
@@ -154,8 +156,9 @@ def tactile_dataset(
 def run(cfg: TrainVerifiersConfig, world_model: LatentWorldModel | None = None) -> dict:
     """Run with ``cfg``; ``world_model`` (any LatentWorldModel) replaces loading ``cfg.world_model``."""
     torch.manual_seed(cfg.seed)
+    if cfg.torch_threads > 0:
+        torch.set_num_threads(cfg.torch_threads)
     out = Path(cfg.output_dir)
-    out.mkdir(parents=True, exist_ok=True)
     if world_model is None:
         world_model = load_world_model_or_none(cfg.world_model, cfg.device)
     if cfg.tactile.enabled and world_model is None:
@@ -248,6 +251,7 @@ def run(cfg: TrainVerifiersConfig, world_model: LatentWorldModel | None = None) 
         if cfg.tactile_repo_id:
             verifier.push_to_hub(cfg.tactile_repo_id)
 
+    out.mkdir(parents=True, exist_ok=True)
     (out / "train_info.json").write_text(json.dumps(info, indent=2))
     logger.info("saved verifiers to %s", out)
     return info

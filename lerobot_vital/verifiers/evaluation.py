@@ -280,7 +280,7 @@ def format_table(results: dict[str, Any], names: dict[str, str]) -> str:
                 r = results[f].get(modality, {}).get(s)
                 cells.append(
                     "-"
-                    if r is None or math.isnan(r["accuracy"])
+                    if r is None or r["accuracy"] is None or math.isnan(r["accuracy"])
                     else f"{100 * r['accuracy']:.1f} ± {100 * r['se']:.1f} ({r['pairs']})"
                 )
         for s in SOURCES:

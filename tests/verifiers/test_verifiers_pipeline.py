@@ -105,6 +105,19 @@ def test_train_and_eval_end_to_end(toy_dataset_root, tiny_text_encoder_dir, tmp_
     assert (tmp_path / "eval" / "reward_trace_wipe.png").stat().st_size > 1000
     assert visual.score(torch.rand(3, 3, 16, 16), "wipe the orange marks").shape == (3,)
 
+    result_file = str(tmp_path / "eval" / "preference_accuracy.json")
+    merged = eval_verifiers.run(
+        eval_verifiers.EvalVerifiersConfig(merge=[result_file], output_dir=str(tmp_path / "m"))
+    )
+    assert merged["results"]["wipe"]["tactile"]["gt"]["accuracy"] == wipe["tactile"]["gt"]["accuracy"]
+    assert (tmp_path / "m" / "table.md").read_text().startswith("| Verifier | Wipe GT |")
+    with pytest.raises(ValueError, match="more than one"):
+        eval_verifiers.run(
+            eval_verifiers.EvalVerifiersConfig(
+                merge=[result_file, result_file], output_dir=str(tmp_path / "m")
+            )
+        )
+
 
 def test_eval_needs_world_model_for_tactile(toy_dataset_root, tmp_path):
     cfg = eval_verifiers.EvalVerifiersConfig(

@@ -52,7 +52,7 @@ class VitalProgressConfig(RewardModelConfig):
     image_key: str = "observation.images.front"
     task_key: str = "task"
     image_size: int = 64
-    channels: tuple[int, ...] = (32, 64, 128, 128)
+    channels: tuple[int, ...] = (16, 32, 64, 64)
     text_encoder_path: str | None = None
     text_dim: int = 384
     hidden_dim: int = 256
