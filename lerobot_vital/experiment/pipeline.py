@@ -81,6 +81,8 @@ class ExperimentConfig:
         num_candidates: N of the steered methods.
         device: torch device for training and evaluation.
         results_dir: where the report stage writes JSON, markdown and PNGs.
+        base_args / world_model_args / verifier_args / eval_args: extra arguments appended to the stage's
+            command line (e.g. shorter schedules for a smoke run).
         push_to_hub / hub_namespace: upload datasets and models (``<namespace>/vital-sim-<task>-<what>``).
     """
 
@@ -107,6 +109,10 @@ class ExperimentConfig:
     num_candidates: int = 10
     device: str = "cpu"
     results_dir: str = "benchmarks/results"
+    base_args: list[str] = field(default_factory=list)
+    world_model_args: list[str] = field(default_factory=list)
+    verifier_args: list[str] = field(default_factory=list)
+    eval_args: list[str] = field(default_factory=list)
     push_to_hub: bool = False
     hub_namespace: str | None = None
 
@@ -223,6 +229,7 @@ class TaskRun:
                 "--num_workers=1",
                 "--wandb.enable=false",
                 "--seed=1000",
+                *self.cfg.base_args,
             ]
             if self.cfg.push_to_hub:
                 cmd += ["--policy.push_to_hub=true", f"--policy.repo_id={self.repo(out.name)}"]
@@ -278,6 +285,7 @@ class TaskRun:
                 f"--output_dir={self.dir / 'world_model' / name}",
                 f"--push_to_hub={str(self.cfg.push_to_hub).lower()}",
                 *([f"--hub_repo_id={self.repo('world-model-' + name)}"] if self.cfg.push_to_hub else []),
+                *self.cfg.world_model_args,
             ],
             self.logs / f"world_model_{name}.log",
         )
@@ -302,6 +310,7 @@ class TaskRun:
                 f"--world_model={self.world_model()}",
                 f"--output_dir={self.dir / 'verifiers'}",
                 f"--device={self.cfg.device}",
+                *self.cfg.verifier_args,
             ],
             self.logs / "verifiers.log",
         )
@@ -323,7 +332,7 @@ class TaskRun:
                 self.logs / f"eval_world_model_{name}.log",
             )
         out = self.dir / "verifiers" / "eval"
-        if not (out / "results.json").is_file():
+        if not (out / "preference_accuracy.json").is_file():
             run(
                 [
                     _bin("lerobot-vital-eval-verifiers"),
@@ -378,6 +387,7 @@ class TaskRun:
             "--eval.batch_size=1",
             f"--seed={self.cfg.eval_seed}",
             f"--output_dir={out}",
+            *self.cfg.eval_args,
         ]
         if mode != "base":
             cmd += [

@@ -75,7 +75,7 @@ def collect(cfg: ExperimentConfig) -> dict:
         out["tasks"][task] = {
             "success": {m: r for m in METHODS if (r := method_success(tr, m)) is not None},
             "runtime_ms": {m: r for m in METHODS if (r := method_runtime(tr, m)) is not None},
-            "verifiers": _maybe_json(tr.dir / "verifiers" / "eval" / "results.json"),
+            "verifiers": _maybe_json(tr.dir / "verifiers" / "eval" / "preference_accuracy.json"),
             "world_model": {
                 p.parent.name: json.loads(p.read_text())
                 for p in sorted((tr.dir / "world_model" / "eval").glob("*/metrics.json"))

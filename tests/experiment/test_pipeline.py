@@ -1,0 +1,78 @@
+import json
+from pathlib import Path
+
+import draccus
+import pytest
+
+from lerobot_vital.experiment.base_policy import lerobot_train_policy_args, make_sim_diffusion_config
+from lerobot_vital.experiment.pipeline import METHODS, ExperimentConfig, TaskRun
+from lerobot_vital.experiment.report import binomial_se, method_runtime, method_success, write_report
+
+ROOT = Path(__file__).parents[2]
+
+
+@pytest.mark.parametrize("name", ["paper", "quickstart"])
+def test_shipped_experiment_configs_parse(name):
+    cfg = draccus.parse(
+        ExperimentConfig, config_path=str(ROOT / "configs" / "experiment" / f"{name}.yaml"), args=[]
+    )
+    assert set(cfg.methods) <= set(METHODS) and "vital" in cfg.methods and "base" in cfg.methods
+
+
+def test_bad_config_names_the_field():
+    with pytest.raises(ValueError, match="tasks: unknown task 'cook'"):
+        ExperimentConfig(tasks=["cook"])
+    with pytest.raises(ValueError, match="methods: unknown method"):
+        ExperimentConfig(methods=["magic"])
+
+
+def test_train_args_match_the_config_object():
+    args = lerobot_train_policy_args(64)
+    cfg = make_sim_diffusion_config(64)
+    assert "--policy.horizon=16" in args and cfg.horizon == 16 and cfg.n_action_steps == 8
+    features = json.loads(next(a for a in args if a.startswith("--policy.input_features=")).split("=", 1)[1])
+    assert sorted(features) == sorted(cfg.input_features)
+    assert "observation.images.gelsight" not in features  # vision-only base (the paper's main setting)
+    assert "observation.images.gelsight" in make_sim_diffusion_config(64, visuo_tactile=True).input_features
+
+
+def test_eval_command_is_a_lerobot_eval_of_the_steered_policy(tmp_path):
+    tr = TaskRun(ExperimentConfig(root=str(tmp_path), tasks=["pipette"]), "pipette")
+    cmd = tr.eval_command("visual_lookahead_8", "blue", tmp_path / "out")
+    assert cmd[0].endswith("lerobot-eval")
+    assert "--policy.type=vital_steered" in cmd and "--policy.mode=visual_lookahead" in cmd
+    assert "--policy.lookahead_horizon=8" in cmd and "--env.goal=blue" in cmd
+    assert any(a.endswith("pipette.yaml") for a in cmd)
+    assert not any(
+        a.startswith("--policy.world_model_path") for a in tr.eval_command("base", "blue", tmp_path)
+    )
+
+
+def test_report_aggregates_episode_logs_and_traces(tmp_path):
+    cfg = ExperimentConfig(root=str(tmp_path / "runs"), tasks=["wipe"], results_dir=str(tmp_path / "results"))
+    tr = TaskRun(cfg, "wipe")
+    outcomes = {"orange": [(1, 1), (1, 0), (0, 1), (1, 1)], "black": [(1, 1), (0, 0), (1, 1), (1, 0)]}
+    for goal, rows in outcomes.items():
+        out = tr.eval_dir("vital", goal)
+        out.mkdir(parents=True)
+        (out / "eval_info.json").write_text("{}")
+        Path(f"{out}.episodes.jsonl").write_text(
+            "".join(
+                json.dumps({"visual_success": v, "contact_success": c, "is_success": v and c}) + "\n"
+                for v, c in rows
+            )
+        )
+        Path(f"{out}.trace.jsonl").write_text(
+            "".join(
+                json.dumps({"timing_ms": {"total": t, "sampling": 1.0}}) + "\n" for t in (10.0, 30.0, 20.0)
+            )
+        )
+    row = method_success(tr, "vital")
+    assert row["n"] == 8 and row["overall"] == 50.0 and row["visual"] == 75.0 and row["contact"] == 62.5
+    assert row["overall_se"] == pytest.approx(binomial_se(4, 8)) == pytest.approx(17.68, abs=0.01)
+    assert method_runtime(tr, "vital")["total"] == 20.0
+    assert method_success(tr, "base") is None
+    data = write_report(cfg)
+    assert data["tasks"]["wipe"]["success"]["vital"]["overall"] == 50.0
+    assert (tmp_path / "results" / "experiment.md").read_text().count("| wipe | vital |") == 2
+    assert (tmp_path / "results" / "success.png").stat().st_size > 0
