@@ -16,6 +16,7 @@ from pathlib import Path
 
 import draccus
 import torch
+from tqdm import tqdm
 
 from lerobot_vital.steering.interfaces import LatentWorldModel
 from lerobot_vital.verifiers.data import (
@@ -66,8 +67,8 @@ class TactileTrainArgs:
     """The tactile alignment head."""
 
     enabled: bool = True
-    hidden_dim: int = 256
-    num_layers: int = 2
+    hidden_dim: int = 128
+    num_layers: int = 1
     #: "attention" or "mean" pooling over the latent tokens.
     pooling: str = "attention"
     steps: int = 2000
@@ -139,7 +140,7 @@ def tactile_dataset(
     """(N, P, D) float16 tactile latents and (N,) contact states, GT and optionally predicted."""
     key = world_model.tactile_key
     lat, states = [], []
-    for ep in episodes:
+    for ep in tqdm(episodes, desc="tactile latents"):
         if ep.contact_state is None:
             raise KeyError(f"episode {ep.index} has no 'label.contact_state' feature")
         gt = encode_episode(world_model, ep)[key][::stride]
@@ -193,7 +194,7 @@ def run(cfg: TrainVerifiersConfig, world_model: LatentWorldModel | None = None) 
         predicted = None
         if p.train_on_predictions and world_model is not None:
             predicted = {}
-            for ep in train_eps:
+            for ep in tqdm(train_eps, desc="world-model predictions"):
                 times, _, images = predict_episode(world_model, ep, [cfg.image_key])
                 if len(times):
                     predicted[ep.index] = (times, images[cfg.image_key])

@@ -24,7 +24,7 @@ from torch import Tensor
 
 from lerobot_vital.steering.interfaces import LatentWorldModel, TactileVerifier, VisualVerifier
 from lerobot_vital.verifiers.data import Episode, encode_episode, predict_episode
-from lerobot_vital.verifiers.task_texts import plan_for, task_family
+from lerobot_vital.verifiers.task_texts import plan_for, rival_texts, task_family
 
 SOURCES = ("gt", "pred")
 MODALITIES = ("visual", "tactile")
@@ -137,6 +137,8 @@ def score_episode(
 
     n = len(times)
     visual_texts = list(dict.fromkeys(p["visual"] for p in plan["phases"]))
+    # rival goals are scored too (for the trace plot: the commanded goal against the other one)
+    visual_texts += [r for t in list(visual_texts) for r in rival_texts(t) if r not in visual_texts]
     visual_by_text: dict[str, Tensor] = {}
     if visual is None:
         phase = torch.zeros(n, dtype=torch.long)
@@ -300,13 +302,17 @@ def plot_reward_traces(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(11, 3.6))
+    with_tactile = any(tr.tactile_by_text for tr in traces)
+    fig, axes = plt.subplots(
+        1, 2 if with_tactile else 1, figsize=(11 if with_tactile else 6, 3.6), squeeze=False
+    )
+    axes = axes[0]
     style = {"gt": "-", "pred": "--"}
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    for ax, attr, label in (
-        (axes[0], "visual_by_text", "visual reward"),
-        (axes[1], "tactile_by_text", "tactile reward"),
-    ):
+    panels = [(axes[0], "visual_by_text", "visual reward")]
+    if with_tactile:
+        panels.append((axes[1], "tactile_by_text", "tactile reward"))
+    for ax, attr, label in panels:
         texts: list[str] = []
         for tr in traces:
             for text, values in getattr(tr, attr).items():

@@ -47,8 +47,8 @@ class TactileAlignmentConfig(VerifierConfig):
     """
 
     latent_dim: int = 384
-    hidden_dim: int = 256
-    num_layers: int = 2
+    hidden_dim: int = 128
+    num_layers: int = 1
     pooling: str = "attention"
     dropout: float = 0.1
     text_encoder_path: str | None = None
