@@ -19,7 +19,7 @@ from pathlib import Path
 
 import torch
 
-from lerobot_vital.experiment.base_policy import make_sim_diffusion_config
+from lerobot_vital.experiment.base_policy import make_sim_diffusion_config, save_untrained_policy
 from lerobot_vital.steering.timing import STAGES
 
 MODES = ("base", "visual_lookahead", "tactile_sampling", "tactile_guidance", "naive_fusion", "vital")
@@ -27,21 +27,7 @@ PLAN = Path(__file__).parents[1] / "configs" / "phase_plans" / "wipe.yaml"
 
 
 def _random_base_policy(directory: Path, image_size: int) -> Path:
-    from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
-    from lerobot.policies.diffusion.processor_diffusion import make_diffusion_pre_post_processors
-
-    cfg = make_sim_diffusion_config(image_size, device="cpu")
-    policy = DiffusionPolicy(cfg)
-    stats = {
-        k: {"mean": torch.full((3, 1, 1), 0.5), "std": torch.full((3, 1, 1), 0.25)}
-        for k in cfg.image_features
-    }
-    stats["observation.state"] = {"min": -torch.ones(8), "max": torch.ones(8)}
-    stats["action"] = {"min": -torch.ones(7), "max": torch.ones(7)}
-    pre, post = make_diffusion_pre_post_processors(cfg, dataset_stats=stats)
-    for obj in (policy, pre, post):
-        obj.save_pretrained(directory)
-    return directory
+    return save_untrained_policy(make_sim_diffusion_config(image_size, device="cpu"), directory)
 
 
 def _components(args):

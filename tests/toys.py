@@ -25,8 +25,8 @@ def make_tiny_diffusion_policy(
 ) -> Path:
     """Save a random-weight LeRobot diffusion policy with its processors (what lerobot-train writes)."""
     from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
-    from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
-    from lerobot.policies.diffusion.processor_diffusion import make_diffusion_pre_post_processors
+
+    from lerobot_vital.experiment.base_policy import save_untrained_policy
 
     torch.manual_seed(seed)
     inputs = {k: PolicyFeature(type=FeatureType.VISUAL, shape=(3, IMAGE_SIZE, IMAGE_SIZE)) for k in cameras}
@@ -48,15 +48,7 @@ def make_tiny_diffusion_policy(
         device="cpu",
         push_to_hub=False,
     )
-    policy = DiffusionPolicy(cfg)
-    stats = {k: {"mean": torch.full((3, 1, 1), 0.5), "std": torch.full((3, 1, 1), 0.25)} for k in cameras}
-    stats[STATE_KEY] = {"min": -torch.ones(STATE_DIM), "max": torch.ones(STATE_DIM)}
-    stats["action"] = {"min": -2 * torch.ones(ACTION_DIM), "max": 2 * torch.ones(ACTION_DIM)}
-    pre, post = make_diffusion_pre_post_processors(cfg, dataset_stats=stats)
-    policy.save_pretrained(directory)
-    pre.save_pretrained(directory)
-    post.save_pretrained(directory)
-    return directory
+    return save_untrained_policy(cfg, directory, action_range=2.0)
 
 
 def text_vector(text: str, dim: int) -> Tensor:

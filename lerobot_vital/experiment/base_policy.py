@@ -89,3 +89,34 @@ def make_sim_diffusion_config(image_size: int, visuo_tactile: bool = False, **ov
         push_to_hub=False,
         **kwargs,
     )
+
+
+def save_untrained_policy(config, directory, action_range: float = 1.0):
+    """Save a random-weight diffusion policy with processors, laid out as lerobot-train writes it.
+
+    For benchmarks and tests that need the architecture but not a trained policy. Normalisation
+    statistics are fixed: images mean 0.5 / std 0.25, state in [-1, 1], actions in [-action_range, action_range].
+    """
+    from pathlib import Path
+
+    import torch
+    from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
+    from lerobot.policies.diffusion.processor_diffusion import make_diffusion_pre_post_processors
+
+    policy = DiffusionPolicy(config)
+    stats = {
+        k: {"mean": torch.full((3, 1, 1), 0.5), "std": torch.full((3, 1, 1), 0.25)}
+        for k in config.image_features
+    }
+    state_dim = config.robot_state_feature.shape[0]
+    action_dim = config.action_feature.shape[0]
+    stats[STATE] = {"min": -torch.ones(state_dim), "max": torch.ones(state_dim)}
+    stats["action"] = {
+        "min": -action_range * torch.ones(action_dim),
+        "max": action_range * torch.ones(action_dim),
+    }
+    pre, post = make_diffusion_pre_post_processors(config, dataset_stats=stats)
+    directory = Path(directory)
+    for obj in (policy, pre, post):
+        obj.save_pretrained(directory)
+    return directory
