@@ -80,7 +80,7 @@ def _episodes_to_eval(cfg: EvalVerifiersConfig, all_eps: list[int]) -> list[int]
             val = json.loads(info.read_text()).get("val_episodes")
             if val:
                 return sorted(int(v) for v in val)
-    return held_out_episodes(cfg.world_model, all_eps, cfg.num_val_episodes, cfg.seed)
+    return held_out_episodes(cfg.world_model, all_eps, cfg.num_val_episodes, cfg.seed, cfg.dataset_root)
 
 
 def _load_plans(files: list[str]) -> dict:

@@ -23,7 +23,9 @@ from lerobot_vital.verifiers.data import (
     Episode,
     encode_episode,
     load_episodes,
+    outcome_strata,
     predict_episode,
+    read_episode_labels,
     split_episodes,
 )
 from lerobot_vital.verifiers.progress import VitalProgressConfig, VitalProgressRewardModel
@@ -110,8 +112,11 @@ class TrainVerifiersConfig:
     tactile_repo_id: str = ""
 
 
-def held_out_episodes(world_model_path: str, all_episodes: list[int], num_val: int, seed: int) -> list[int]:
-    """The world model's validation episodes if it recorded them, else a seeded choice of ``num_val``."""
+def held_out_episodes(
+    world_model_path: str, all_episodes: list[int], num_val: int, seed: int, dataset_root: str | None = None
+) -> list[int]:
+    """The world model's validation episodes if it recorded them, else ``num_val`` episodes chosen with
+    ``seed``, stratified by task and outcome labels when the dataset has them."""
     if world_model_path:
         info = Path(world_model_path).parent / "train_info.json"
         if info.is_file():
@@ -119,7 +124,8 @@ def held_out_episodes(world_model_path: str, all_episodes: list[int], num_val: i
             if val:
                 return sorted(int(v) for v in val if int(v) in set(all_episodes))
     frac = min(num_val / max(len(all_episodes), 1), 0.5)
-    return split_episodes(all_episodes, frac, seed)[1]
+    strata = outcome_strata(read_episode_labels(dataset_root)) if dataset_root else None
+    return split_episodes(all_episodes, frac, seed, strata)[1]
 
 
 def load_world_model_or_none(path: str, device: str):
@@ -179,7 +185,11 @@ def run(cfg: TrainVerifiersConfig, world_model: LatentWorldModel | None = None) 
             )
         )
     episodes = load_episodes(cfg.dataset_root, cfg.repo_id, image_keys=keys)
-    val = set(held_out_episodes(cfg.world_model, [e.index for e in episodes], cfg.num_val_episodes, cfg.seed))
+    val = set(
+        held_out_episodes(
+            cfg.world_model, [e.index for e in episodes], cfg.num_val_episodes, cfg.seed, cfg.dataset_root
+        )
+    )
     train_eps = [e for e in episodes if e.index not in val]
     logger.info("training on %d episodes, %d held out", len(train_eps), len(val))
     info: dict = {

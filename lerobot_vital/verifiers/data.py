@@ -147,14 +147,39 @@ def _episode_frames(
     return frames
 
 
-def split_episodes(indices: list[int], val_fraction: float, seed: int) -> tuple[list[int], list[int]]:
-    """Deterministic train / held-out split of episode indices."""
+def split_episodes(
+    indices: list[int], val_fraction: float, seed: int, strata: dict[int, Any] | None = None
+) -> tuple[list[int], list[int]]:
+    """Deterministic train / held-out split of episode indices.
+
+    With ``strata`` (episode -> group key, e.g. its task and outcome labels) the held-out share is taken
+    from every group, so each outcome is represented in the held-out episodes (preference pairs need
+    rollouts whose labels differ).
+    """
     if not 0.0 <= val_fraction < 1.0:
         raise ValueError(f"val_fraction must be in [0, 1), got {val_fraction}")
-    order = sorted(indices)
-    random.Random(seed).shuffle(order)
-    n_val = int(round(len(order) * val_fraction))
-    return sorted(order[n_val:]), sorted(order[:n_val])
+    rng = random.Random(seed)
+    groups: dict[Any, list[int]] = {}
+    for i in sorted(indices):
+        groups.setdefault(strata.get(i) if strata else None, []).append(i)
+    val: list[int] = []
+    for key in sorted(groups, key=repr):
+        members = groups[key]
+        rng.shuffle(members)
+        n_val = int(round(len(members) * val_fraction))
+        if strata and n_val == 0 and len(members) >= 2 and val_fraction > 0:
+            n_val = 1
+        val += members[:n_val]
+    val_set = set(val)
+    return sorted(i for i in indices if i not in val_set), sorted(val_set)
+
+
+def outcome_strata(
+    episodes_labels: dict[int, dict[str, Any]],
+    keys: tuple[str, ...] = ("task", "visual_success", "contact_success"),
+) -> dict[int, tuple]:
+    """Episode -> (task, visual_success, contact_success) for a stratified split."""
+    return {i: tuple(row.get(k) for k in keys) for i, row in episodes_labels.items()}
 
 
 def tactile_window_size(world_model: Any) -> int:

@@ -7,7 +7,7 @@ from conftest import FRONT, GEL, ToyWorldModel
 
 from lerobot_vital.scripts import eval_verifiers, train_verifiers
 from lerobot_vital.verifiers import load_tactile_verifier, load_visual_verifier
-from lerobot_vital.verifiers.data import load_episodes, predict_episode, read_episode_labels
+from lerobot_vital.verifiers.data import load_episodes, predict_episode, read_episode_labels, split_episodes
 from lerobot_vital.verifiers.evaluation import (
     binomial_se,
     follow_phases,
@@ -125,3 +125,12 @@ def test_eval_needs_world_model_for_tactile(toy_dataset_root, tmp_path):
     )
     with pytest.raises(ValueError, match="world_model"):
         eval_verifiers.run(cfg)
+
+
+def test_stratified_split_holds_out_every_outcome():
+    strata = {i: ("wipe", i % 4 == 0) for i in range(20)}  # 5 failures, 15 successes
+    train, val = split_episodes(list(range(20)), 0.2, seed=3, strata=strata)
+    assert sorted(train + val) == list(range(20)) and not set(train) & set(val)
+    assert {strata[i] for i in val} == {("wipe", True), ("wipe", False)}
+    assert split_episodes(list(range(20)), 0.2, seed=3, strata=strata) == (train, val)  # deterministic
+    assert len(split_episodes(list(range(20)), 0.25, seed=0)[1]) == 5
