@@ -76,6 +76,7 @@ class ToyWorldModel(LatentWorldModel):
 
     def encode(self, observation):
         self.encode_calls += 1
+        self.last_observation = observation
         out = {}
         for key in self._image_keys():
             img = observation[key]

@@ -174,6 +174,10 @@ class TaskRun:
     def world_model(self, name: str = "joint") -> Path:
         return self.dir / "world_model" / name / "pretrained_model"
 
+    def cache_dir(self, name: str) -> Path:
+        """Latent cache of one world-model variant (variants see different camera sets)."""
+        return self.wm_data / "vital_cache" / name
+
     def verifier(self, kind: str) -> Path:
         return self.dir / "verifiers" / kind
 
@@ -283,6 +287,7 @@ class TaskRun:
                 f"--dataset_root={self.wm_data}",
                 f"--repo_id={self.repo('wm_data')}",
                 f"--output_dir={self.dir / 'world_model' / name}",
+                f"--cache.cache_dir={self.cache_dir(name)}",
                 f"--push_to_hub={str(self.cfg.push_to_hub).lower()}",
                 *([f"--hub_repo_id={self.repo('world-model-' + name)}"] if self.cfg.push_to_hub else []),
                 *self.cfg.world_model_args,
@@ -328,6 +333,7 @@ class TaskRun:
                     f"--dataset_root={self.wm_data}",
                     f"--repo_id={self.repo('wm_data')}",
                     f"--output_dir={out}",
+                    f"--cache.cache_dir={self.cache_dir(name)}",
                 ],
                 self.logs / f"eval_world_model_{name}.log",
             )

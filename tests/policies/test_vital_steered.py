@@ -153,6 +153,13 @@ def test_visuo_tactile_base_and_two_obs_steps(tmp_path, tiny_policy_dir_2obs):
         for s in range(9):
             action = policy.select_action(_batch(seed=s))
         assert action.shape == (1, 7)
+        # The world model sees raw images: the base preprocessor's normalisation (mean 0.5, std 0.25 in the
+        # tiny policies) is undone, for the tactile image too when the base policy consumes it.
+        seen = policy.world_model.last_observation
+        batch = _batch(seed=8)
+        assert torch.allclose(seen[FRONT], batch[FRONT] * 0.25 + 0.5, atol=1e-5)
+        expected_gel = batch[GEL] * 0.25 + 0.5 if base == vt_dir else batch[GEL]
+        assert torch.allclose(seen[GEL], expected_gel, atol=1e-5)
 
 
 def test_phase_switch_and_timing_in_trace(tiny_policy_dir, tmp_path):

@@ -264,7 +264,8 @@ class VitalSteeredPolicy(PreTrainedPolicy):
         if wm.tactile_key is not None:
             if tactile is None:
                 raise KeyError(f"tactile key {wm.tactile_key!r} missing from the batch")
-            raw[wm.tactile_key] = tactile
+            # A visuo-tactile base policy normalises the tactile image too: undo it for the world model.
+            raw[wm.tactile_key] = self.codec.unnormalize({wm.tactile_key: tactile})[wm.tactile_key]
         for key in wm.camera_keys:
             if key not in raw:
                 raise KeyError(f"world-model camera {key!r} is not among the policy's inputs")
