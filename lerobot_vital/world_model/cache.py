@@ -80,8 +80,15 @@ def _to_chw_float(x: Tensor) -> Tensor:
 def resize_to_uint8(images: Tensor, size: int) -> Tensor:
     """(B, 3, H, W) float [0, 1] -> (B, 3, size, size) uint8."""
     if images.shape[-2:] != (size, size):
-        images = F.interpolate(images, size=(size, size), mode="bilinear", align_corners=False, antialias=True)
+        images = F.interpolate(
+            images, size=(size, size), mode="bilinear", align_corners=False, antialias=True
+        )
     return (images.clamp(0, 1) * 255.0).round().to(torch.uint8)
+
+
+def _without_layout(meta: dict) -> dict:
+    """Cache metadata minus its storage layout (``chunk_size``), which readers take from the cache."""
+    return {k: v for k, v in meta.items() if k != "chunk_size"}
 
 
 def build_frame_cache(
@@ -111,15 +118,17 @@ def build_frame_cache(
     meta_path = out / META_NAME
     if meta_path.is_file():
         old = json.loads(meta_path.read_text())
-        if old != meta:
+        if _without_layout(old) != _without_layout(meta):
             raise ValueError(f"{meta_path} was built with {old}, not {meta}; delete {out} or set cache_dir")
+        meta = old  # an existing cache keeps its chunk layout
     else:
         _write_meta(meta_path, meta)
-    num_chunks = (n + config.chunk_size - 1) // config.chunk_size
+    chunk_size = meta["chunk_size"]
+    num_chunks = (n + chunk_size - 1) // chunk_size
     rank, world = (accelerator.process_index, accelerator.num_processes) if accelerator else (0, 1)
     todo = [i for i in range(num_chunks) if i % world == rank and not (out / _chunk_name(i)).is_file()]
     for ci in tqdm(todo, desc="frame cache", disable=not todo):
-        lo, hi = ci * config.chunk_size, min(n, (ci + 1) * config.chunk_size)
+        lo, hi = ci * chunk_size, min(n, (ci + 1) * chunk_size)
         loader = torch.utils.data.DataLoader(
             torch.utils.data.Subset(dataset, range(lo, hi)),
             batch_size=config.batch_size,
@@ -157,7 +166,9 @@ class FrameCache:
         self.files = [self.dir / _chunk_name(i) for i in range(num_chunks)]
         absent = [f.name for f in self.files if not f.is_file()]
         if absent:
-            raise FileNotFoundError(f"frame cache {self.dir} is incomplete: missing {absent[:5]}; rebuild to resume")
+            raise FileNotFoundError(
+                f"frame cache {self.dir} is incomplete: missing {absent[:5]}; rebuild to resume"
+            )
         cols: dict[str, list[Tensor]] = {}
         for f in self.files:
             with safe_open(str(f), framework="pt") as fh:
@@ -226,17 +237,23 @@ def build_latent_cache(
     if missing:
         raise KeyError(f"frame cache {frames.dir} lacks {missing}; it has {frames.image_keys}")
     meta = {"num_frames": frames.num_frames, "chunk_size": config.chunk_size, "keys": model.image_keys}
-    if not (out / META_NAME).is_file():
+    if (out / META_NAME).is_file():
+        old = json.loads((out / META_NAME).read_text())
+        if _without_layout(old) != _without_layout({**meta, "fingerprint": fp}):
+            raise ValueError(f"{out / META_NAME} was built with {old}, not {meta}; delete {out}")
+        meta = old  # an existing cache keeps its chunk layout
+    else:
         _write_meta(out / META_NAME, {**meta, "fingerprint": fp})
+    chunk_size = meta["chunk_size"]
     device = accelerator.device if accelerator else next(model.parameters()).device
     was_training = model.training
     model.eval()
     n = frames.num_frames
-    num_chunks = (n + config.chunk_size - 1) // config.chunk_size
+    num_chunks = (n + chunk_size - 1) // chunk_size
     rank, world = (accelerator.process_index, accelerator.num_processes) if accelerator else (0, 1)
     todo = [i for i in range(num_chunks) if i % world == rank and not (out / _chunk_name(i)).is_file()]
     for ci in tqdm(todo, desc="latent cache", disable=not todo):
-        lo, hi = ci * config.chunk_size, min(n, (ci + 1) * config.chunk_size)
+        lo, hi = ci * chunk_size, min(n, (ci + 1) * chunk_size)
         parts: dict[str, list[Tensor]] = {k: [] for k in model.image_keys}
         for b0 in range(lo, hi, config.batch_size):
             idx = torch.arange(b0, min(hi, b0 + config.batch_size))

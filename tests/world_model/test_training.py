@@ -57,6 +57,15 @@ def test_cache_resumes_after_interruption(tiny_dataset, tmp_path):
     for p in out.glob("chunk-*.safetensors"):
         if p.name != chunk.name:
             assert p.stat().st_mtime_ns == mtimes[p.name], f"{p.name} was re-encoded"
+    # A later run with another chunk size (e.g. the eval command's default) reuses the existing layout.
+    import dataclasses
+
+    other = dataclasses.replace(cfg, chunk_size=cfg.chunk_size * 2)
+    build_frame_cache(tiny_dataset, tmp_path, model.image_keys, "observation.state", "action", 16, other)
+    assert FrameCache(tmp_path / FRAMES_DIR).chunk_size == cfg.chunk_size
+    assert build_latent_cache(model, frames, tmp_path, other) == out
+    for k, v in load_latent_cache(out).items():
+        torch.testing.assert_close(v, full[k])
     # windows are clamped at episode starts
     w = frames.window_index(torch.tensor([24, 25, 30]), 4)
     assert w.tolist() == [[24, 24, 24, 24], [24, 24, 24, 25], [27, 28, 29, 30]]
@@ -82,9 +91,17 @@ def test_losses_fall_and_training_resumes_exactly(tiny_dataset, tmp_path):
     ae = train_autoencoder(model, frames, train_eps, ae_cfg, tmp_path / "ck_ae")
     assert sum(ae[-10:]) / 10 < 0.7 * sum(ae[:5]) / 5
     latents = load_latent_cache(build_latent_cache(model, frames, tmp_path / "cache", cfg))
-    dcfg = DynamicsTrainConfig(steps=40, batch_size=8, rollout_horizons=[3, 4, 5], lr_transformer=1e-3,
-                               lr_action_and_pos=1e-3, lr_proj_and_heads=1e-3, log_every=10, save_every=20,
-                               val_every=0)
+    dcfg = DynamicsTrainConfig(
+        steps=40,
+        batch_size=8,
+        rollout_horizons=[3, 4, 5],
+        lr_transformer=1e-3,
+        lr_action_and_pos=1e-3,
+        lr_proj_and_heads=1e-3,
+        log_every=10,
+        save_every=20,
+        val_every=0,
+    )
     state0 = {k: v.clone() for k, v in model.dynamics.state_dict().items()}
     losses = train_dynamics(model, latents, frames, train_eps, dcfg, tmp_path / "ck_a", seed=1)
     assert sum(losses[-8:]) / 8 < 0.8 * sum(losses[:4]) / 4
@@ -100,5 +117,7 @@ def test_losses_fall_and_training_resumes_exactly(tiny_dataset, tmp_path):
     errs = latent_rollout_errors(model, latents, frames, val_eps, num_chunks=2)
     assert errs["latent_mse/2"] > 0 and errs["copy_mse/2"] > 0
     res = sliding_window_image_metrics(model, latents, frames, val_eps, max_windows=4, compute_fid=False)
-    assert {"observation.images.front/psnr", f"{TACTILE}/flow_epe", f"{TACTILE}/height_rmse"} <= set(res["model"])
+    assert {"observation.images.front/psnr", f"{TACTILE}/flow_epe", f"{TACTILE}/height_rmse"} <= set(
+        res["model"]
+    )
     json.dumps(res)
