@@ -60,6 +60,7 @@ def bench_record(episodes: int, workers: int, image_size: int) -> dict:
             root=str(Path(tmp) / "ds"),
             repo_id="local/bench_vital_sim",
         )
+        load_before = os.getloadavg()
         start = time.perf_counter()
         record(cfg)
         seconds = time.perf_counter() - start
@@ -70,6 +71,8 @@ def bench_record(episodes: int, workers: int, image_size: int) -> dict:
         "workers": workers,
         "seconds": seconds,
         "size_mb": size_mb,
+        "load_avg_before": load_before,
+        "load_avg_after": os.getloadavg(),
     }
 
 
@@ -86,9 +89,11 @@ def main() -> None:
     args = parser.parse_args()
 
     allowed = os.sched_getaffinity(0)
+    load_before = os.getloadavg()
     os.sched_setaffinity(0, {args.core})
     steps = [bench_steps(task, args.steps, args.image_size) for task in ("wipe", "insertion", "pipette")]
     os.sched_setaffinity(0, allowed)
+    print(f"load average before: {load_before}, now: {os.getloadavg()} (on {os.cpu_count()} CPUs)")
     print(f"\nenv steps/s, one core, 3 images at {args.image_size}x{args.image_size} (target >= 250)")
     print(f"{'task':<10} {'wall steps/s':>13} {'cpu steps/s':>12}")
     for row in steps:
@@ -107,6 +112,7 @@ def main() -> None:
             "affinity": sorted(allowed),
             "platform": platform.platform(),
             "load_avg": os.getloadavg(),
+            "load_avg_before": load_before,
         },
         "image_size": args.image_size,
         "steps": steps,

@@ -2,9 +2,15 @@
 
     lerobot-vital-record-sim --task=wipe --num_episodes=100 --workers=2 --root=data/vital_wipe
 
-Episodes are simulated in parallel worker processes and written in episode order by the main process.
+Episodes are simulated in parallel worker processes and appended in episode order by the main process.
 Episode `e` is fully determined by (`seed`, `e`): its goal, contact quality and scene randomisation, so an
 interrupted run resumes where it stopped (`--resume=true`, the default) and produces the same dataset.
+
+With image storage (the default) each worker also encodes its episode into the rows LeRobot's writer
+would store (PNG bytes in parquet) and computes LeRobot's per-episode statistics from the in-memory
+frames, so the main process only appends rows and metadata; the files are the same as those of
+`LeRobotDataset.add_frame` / `save_episode` (checked by a test). `--use_videos=true` stores MP4 videos
+through LeRobot's writer in the main process (slower).
 
 Features: `observation.images.{front,wrist,gelsight}` (S, S, 3) uint8 stored as images (PNG in parquet;
 `--use_videos=true` for MP4), `observation.state` (8,), `action` (7,), `label.contact_state` int64 (1,),
@@ -14,10 +20,10 @@ contact success, contact quality, source) go to `meta/vital_episode_labels.jsonl
 
 from __future__ import annotations
 
+import io
 import json
 import logging
 import multiprocessing as mp
-import os
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,6 +37,9 @@ from lerobot_vital.envs.tasks import DEFAULT_EPISODE_LENGTH, GOALS, TASKS
 
 LABELS_FILE = "meta/vital_episode_labels.jsonl"
 CAMERAS = ("front", "wrist", "gelsight")
+FPS = 25
+PNG_COMPRESS_LEVEL = 6  # what LeRobotDataset.add_frame uses for `image` features
+POSITION_FEATURES = ("index", "episode_index", "task_index")  # set when the episode is appended
 
 
 @dataclass
@@ -184,7 +193,11 @@ def _policy_action(observation: dict, instruction: str) -> np.ndarray:
 
 
 def record_episode(plan: dict) -> dict:
-    """Simulate one planned episode in this worker; returns per-frame arrays and episode labels."""
+    """Simulate one planned episode in this worker.
+
+    Returns the episode labels and either its encoded rows and statistics (`encoded`, image storage) or
+    its per-frame arrays (`frames`, video storage, written by LeRobot's writer in the main process).
+    """
     from lerobot_vital.envs.experts import ScriptedExpert
 
     cfg: RecordSimConfig = _WORKER["cfg"]
@@ -224,7 +237,113 @@ def record_episode(plan: dict) -> dict:
     }
     if cfg.policy_path is not None:
         labels["policy_path"] = cfg.policy_path
-    return {"frames": {k: np.stack(v) for k, v in frames.items()}, "labels": labels}
+    stacked = {k: np.stack(v) for k, v in frames.items()}
+    if cfg.use_videos:
+        return {"frames": stacked, "labels": labels}
+    features = _WORKER.setdefault("features", full_features(cfg.image_size, use_videos=False))
+    return {"encoded": encode_episode(stacked, features, FPS), "labels": labels}
+
+
+def full_features(image_size: int, use_videos: bool) -> dict:
+    """`dataset_features` plus LeRobot's default index features, in the order a dataset's meta holds them."""
+    from lerobot.utils.constants import DEFAULT_FEATURES
+
+    return {**dataset_features(image_size, use_videos), **DEFAULT_FEATURES}
+
+
+def _png_bytes(image: np.ndarray) -> bytes:
+    """PNG of an (H, W, 3) uint8 image, encoded as LeRobot's writer encodes image features."""
+    from lerobot.datasets.image_writer import image_array_to_pil_image
+
+    buffer = io.BytesIO()
+    image_array_to_pil_image(image).save(buffer, format="PNG", compress_level=PNG_COMPRESS_LEVEL)
+    return buffer.getvalue()
+
+
+def _image_stats(images: np.ndarray) -> dict:
+    """LeRobot's per-episode statistics of an `image` feature, from (T, H, W, 3) uint8 frames.
+
+    `compute_episode_stats` decodes the PNG files of `sample_indices` frames and feeds their pixels, as
+    one (N*H*W, 3) float32 batch, to `RunningQuantileStats`. This does the same for that single batch,
+    with the order-independent parts done on the uint8 pixels (min / max per channel, and the quantile
+    histograms from per-value counts, which are exact integers), about 4x faster. The float32 means
+    are computed exactly as there, so the numbers are identical (checked against LeRobot's writer).
+    """
+    from lerobot.datasets.compute_stats import (
+        RunningQuantileStats,
+        auto_downsample_height_width,
+        sample_indices,
+    )
+
+    index = sample_indices(len(images))
+    frames = np.stack([auto_downsample_height_width(images[i].transpose(2, 0, 1)) for i in index])
+    frames = np.ascontiguousarray(frames.transpose(0, 2, 3, 1))  # (N, h, w, 3): LeRobot's pixel order
+    batch = frames.reshape(-1, 3).astype(np.float32)
+    running = RunningQuantileStats()
+    running._count = len(batch)
+    running._mean = np.mean(batch, axis=0)
+    running._mean_of_squares = np.mean(batch**2, axis=0)
+    running._min = frames.min(axis=(0, 1, 2)).astype(np.float32)
+    running._max = frames.max(axis=(0, 1, 2)).astype(np.float32)
+    bins = running._num_quantile_bins
+    running._bin_edges = [
+        np.linspace(running._min[c] - 1e-10, running._max[c] + 1e-10, bins + 1) for c in range(3)
+    ]
+    values = np.arange(256, dtype=np.float32)
+    running._histograms = []
+    for c in range(3):
+        counts = np.bincount(frames[..., c].ravel(), minlength=256)
+        running._histograms.append(np.histogram(values, bins=running._bin_edges[c], weights=counts)[0])
+    stats = running.get_statistics()
+    stats["count"] = np.array([len(index)])
+    return {k: v if k == "count" else (v / 255.0).reshape(3, 1, 1) for k, v in stats.items()}
+
+
+def encode_episode(frames: dict, features: dict, fps: int) -> dict:
+    """Rows and statistics of one episode as LeRobot's `save_episode` stores them, minus the columns that
+    depend on the episode's place in the dataset (`index`, `episode_index`, `task_index`: zeros here,
+    filled by `EpisodeAppender`).
+
+    `frames`: (T, ...) arrays per feature of `dataset_features`. Returns {"table": pyarrow.Table with
+    PNG-embedded images, "stats": per-feature stats of the position-independent features, "length": T}.
+    """
+    import datasets
+    from lerobot.datasets.compute_stats import compute_episode_stats
+    from lerobot.datasets.feature_utils import get_hf_features_from_features
+
+    length = len(frames["action"])
+    columns: dict[str, object] = {}
+    for key, ft in features.items():
+        if key in POSITION_FEATURES:
+            columns[key] = np.zeros(length, np.int64)
+        elif key == "timestamp":
+            columns[key] = np.arange(length) / fps  # float64, as LeRobot's buffer holds it
+        elif key == "frame_index":
+            columns[key] = np.arange(length, dtype=np.int64)
+        else:
+            value = frames[key]
+            if value.shape[1:] != tuple(ft["shape"]):
+                raise ValueError(
+                    f"{key}: frames of shape {value.shape[1:]}, the dataset expects {ft['shape']}"
+                )
+            columns[key] = value.reshape(length) if tuple(ft["shape"]) == (1,) else value
+    stats = compute_episode_stats(
+        {k: v for k, v in columns.items() if features[k]["dtype"] != "image" and k not in POSITION_FEATURES},
+        features,
+    )
+    rows = {}
+    for key in get_hf_features_from_features(features):
+        if features[key]["dtype"] == "image":
+            stats[key] = _image_stats(columns[key])
+            rows[key] = [
+                {"bytes": _png_bytes(image), "path": f"frame-{t:06d}.png"}
+                for t, image in enumerate(columns[key])
+            ]
+        else:
+            rows[key] = columns[key]
+    hf_features = get_hf_features_from_features(features)
+    table = datasets.Dataset.from_dict(rows, features=hf_features, split="train").with_format("arrow")[:]
+    return {"table": table, "stats": stats, "length": length}
 
 
 # --- main side ----------------------------------------------------------------------------------------
@@ -249,7 +368,7 @@ def _open_dataset(cfg: RecordSimConfig):
         raise FileExistsError(f"root={str(root)!r} exists, is not empty and holds no dataset")
     dataset = LeRobotDataset.create(
         repo_id=cfg.repo_id,
-        fps=25,
+        fps=FPS,
         features=dataset_features(cfg.image_size, cfg.use_videos),
         root=root,
         robot_type="vital_sim_gripper",
@@ -267,54 +386,153 @@ def _sync_labels(path: Path, num_done: int) -> None:
     path.write_text("".join(ln + "\n" for ln in kept))
 
 
+class EpisodeAppender:
+    """Appends worker-encoded episodes (`encode_episode`) to a LeRobotDataset opened for writing.
+
+    It does what the data part of LeRobot's `save_episode` does (global index columns, task index,
+    parquet file rotation by size, a new file when resuming) and hands the episode metadata and
+    statistics to the dataset's `meta.save_episode`, so the files match LeRobot's writer.
+    """
+
+    def __init__(self, dataset):
+        self.dataset = dataset
+        self.meta = dataset.meta
+        self._writer = None  # pyarrow.parquet.ParquetWriter of the current data file
+        self._chunk_file: tuple[int, int] | None = None
+        self._file_start_frame = 0
+
+    def append(self, encoded: dict, task: str) -> None:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+        from lerobot.datasets.compute_stats import compute_episode_stats
+        from lerobot.datasets.io_utils import get_file_size_in_mb
+        from lerobot.datasets.utils import update_chunk_file_indices
+
+        meta, table, length = self.meta, encoded["table"], encoded["length"]
+        episode_index, first_frame = meta.total_episodes, meta.total_frames
+        meta.save_episode_tasks([task])
+        position = {
+            "index": np.arange(first_frame, first_frame + length),
+            "episode_index": np.full((length,), episode_index),
+            "task_index": np.full((length,), meta.get_task_index(task)),
+        }
+        for key, values in position.items():
+            i = table.schema.get_field_index(key)
+            table = table.set_column(i, table.schema.field(i), pa.array(values, table.schema.field(i).type))
+        stats = encoded["stats"] | compute_episode_stats(position, meta.features)
+        stats = {key: stats[key] for key in meta.features if key in stats}
+
+        if self._chunk_file is None:
+            chunk, file = 0, 0
+            if meta.episodes is not None and len(meta.episodes) > 0:  # resuming: start a new file
+                last = meta.episodes[-1]
+                chunk, file = update_chunk_file_indices(
+                    last["data/chunk_index"], last["data/file_index"], meta.chunks_size
+                )
+            self._chunk_file, self._file_start_frame = (chunk, file), first_frame
+        else:
+            path = self._data_path(*self._chunk_file)
+            size_mb = get_file_size_in_mb(path)
+            frames_in_file = first_frame - self._file_start_frame
+            per_frame = size_mb / frames_in_file if frames_in_file > 0 else 0.0
+            if size_mb + per_frame * length >= meta.data_files_size_in_mb:
+                self.close()
+                self._chunk_file = update_chunk_file_indices(*self._chunk_file, meta.chunks_size)
+                self._file_start_frame = first_frame
+        if self._writer is None:
+            path = self._data_path(*self._chunk_file)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self._writer = pq.ParquetWriter(
+                path, schema=table.schema, compression="snappy", use_dictionary=True
+            )
+        self._writer.write_table(table)
+        chunk, file = self._chunk_file
+        episode_metadata = {
+            "data/chunk_index": chunk,
+            "data/file_index": file,
+            "dataset_from_index": first_frame,
+            "dataset_to_index": first_frame + length,
+        }
+        meta.save_episode(episode_index, length, [task], stats, episode_metadata)
+
+    def _data_path(self, chunk: int, file: int) -> Path:
+        return Path(self.meta.root) / self.meta.data_path.format(chunk_index=chunk, file_index=file)
+
+    def close(self) -> None:
+        """Close the current data file (its parquet footer is written here)."""
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
+
+
 def write_episode(dataset, episode: dict) -> None:
+    """Video storage: frames through LeRobot's writer (images staged as PNG, then encoded to MP4)."""
     frames, task = episode["frames"], episode["labels"]["task"]
     for t in range(len(frames["action"])):
         dataset.add_frame({key: value[t] for key, value in frames.items()} | {"task": task})
     dataset.save_episode()
 
 
+def _start_workers(cfg: RecordSimConfig):
+    """Pool of `cfg.workers` simulation processes (None for 1: episodes then run in this process).
+
+    On POSIX the workers are forked from this process, which has already imported LeRobot and this
+    package (a fresh interpreter spends 5-15 s importing them on a shared 2-core host). Call it before
+    this process opens any dataset, so no parquet reader threads exist at the fork.
+    """
+    if cfg.workers == 1:
+        return None
+    context = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+    return context.Pool(cfg.workers, initializer=_worker_init, initargs=(cfg,))
+
+
 def record(cfg: RecordSimConfig) -> Path:
     """Record the dataset described by `cfg`; returns its root."""
-    dataset, done = _open_dataset(cfg)
+    pool = _start_workers(cfg)
+    try:
+        dataset, done = _open_dataset(cfg)
+    except BaseException:
+        if pool is not None:
+            pool.terminate()
+        raise
+    appender = EpisodeAppender(dataset)
     labels_path = Path(cfg.root) / LABELS_FILE
     _sync_labels(labels_path, done)
     plans = [episode_plan(cfg, e) for e in range(done, cfg.num_episodes)]
     progress = tqdm(total=cfg.num_episodes, initial=done, desc=f"record {cfg.task}", unit="ep")
-    try:
-        if cfg.workers == 1:
-            _worker_init(cfg)
-            results = (record_episode(p) for p in plans)
-            for episode in results:
-                _save(dataset, episode, labels_path, progress)
+
+    def save(episode: dict) -> None:
+        if "encoded" in episode:
+            appender.append(episode["encoded"], episode["labels"]["task"])
         else:
-            context = mp.get_context("forkserver" if os.name == "posix" else "spawn")
-            if os.name == "posix":  # import the simulator once in the fork server, not in every worker
-                context.set_forkserver_preload(["lerobot_vital.envs.vital_sim_env"])
-            with context.Pool(cfg.workers, initializer=_worker_init, initargs=(cfg,)) as pool:
+            write_episode(dataset, episode)
+        labels_path.parent.mkdir(parents=True, exist_ok=True)
+        with labels_path.open("a") as f:
+            f.write(json.dumps(episode["labels"]) + "\n")
+        progress.update(1)
+        progress.set_postfix(success=episode["labels"]["is_success"], quality=episode["labels"]["quality"])
+
+    try:
+        if pool is None:
+            _worker_init(cfg)
+            for plan in plans:
+                save(record_episode(plan))
+        else:
+            with pool:
                 pending: deque = deque()
-                queue = iter(plans)
-                for plan in queue:  # keep at most 2 episodes per worker in flight (bounded memory)
+                for plan in plans:  # keep at most 2 episodes per worker in flight (bounded memory)
                     pending.append(pool.apply_async(record_episode, (plan,)))
                     if len(pending) >= 2 * cfg.workers:
-                        _save(dataset, pending.popleft().get(), labels_path, progress)
+                        save(pending.popleft().get())
                 while pending:
-                    _save(dataset, pending.popleft().get(), labels_path, progress)
+                    save(pending.popleft().get())
     finally:
         progress.close()
+        appender.close()
         dataset.finalize()
     if cfg.push_to_hub:
         dataset.push_to_hub()
     return Path(cfg.root)
-
-
-def _save(dataset, episode: dict, labels_path: Path, progress: tqdm) -> None:
-    write_episode(dataset, episode)
-    labels_path.parent.mkdir(parents=True, exist_ok=True)
-    with labels_path.open("a") as f:
-        f.write(json.dumps(episode["labels"]) + "\n")
-    progress.update(1)
-    progress.set_postfix(success=episode["labels"]["is_success"], quality=episode["labels"]["quality"])
 
 
 def main(args: list[str] | None = None) -> None:

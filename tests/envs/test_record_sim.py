@@ -11,12 +11,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from lerobot_vital.scripts import record_sim
 from lerobot_vital.scripts.record_sim import (
+    CAMERAS,
     LABELS_FILE,
+    EpisodeAppender,
     RecordSimConfig,
     dataset_features,
+    encode_episode,
     episode_plan,
+    full_features,
     main,
+    write_episode,
 )
 
 
@@ -32,19 +38,101 @@ def test_plan_is_deterministic_and_balanced():
         RecordSimConfig(task="wipe", goal="left")
 
 
-def test_record_reload_and_resume(tmp_path):
+def _random_frames(seed: int, length: int, size: int) -> dict:
+    rng = np.random.default_rng(seed)
+    frames = {
+        f"observation.images.{c}": rng.integers(0, 256, (length, size, size, 3), np.uint8) for c in CAMERAS
+    }
+    frames["observation.state"] = rng.normal(size=(length, 8)).astype(np.float32)
+    frames["action"] = rng.normal(size=(length, 7)).astype(np.float32)
+    frames["label.contact_state"] = rng.integers(0, 9, (length, 1)).astype(np.int64)
+    frames["label.progress"] = rng.uniform(size=(length, 1)).astype(np.float32)
+    return frames
+
+
+def _dataset_files(root: Path) -> dict[str, object]:
+    """Parquet tables (schema metadata reduced to the features: LeRobot's writer adds a random
+    fingerprint) and the bytes of every other file of a dataset."""
+    import pyarrow.parquet as pq
+
+    files = {}
+    for path in sorted(p for p in root.rglob("*") if p.is_file()):
+        rel = str(path.relative_to(root))
+        if path.suffix == ".parquet":
+            table = pq.read_table(path)
+            hf = json.loads((table.schema.metadata or {}).get(b"huggingface", b"{}"))
+            files[rel] = (table.replace_schema_metadata(None), hf.get("info"))
+        else:
+            files[rel] = path.read_bytes()
+    return files
+
+
+def test_worker_encoding_matches_lerobot_writer(tmp_path):
+    """Episodes encoded in the workers and appended give the files of LeRobot's add_frame/save_episode."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    root = tmp_path / "ds"
-    args = [
-        "--task=insertion",
-        "--image_size=32",
-        "--workers=1",
-        f"--root={root}",
-        "--repo_id=local/vital_test",
-    ]
-    main([*args, "--num_episodes=2", "--quality_mix={good: 0.5, misaligned: 0.5}", "--episode_length=40"])
-    main([*args, "--num_episodes=3", "--quality_mix={good: 0.5, misaligned: 0.5}", "--episode_length=40"])
+    size = 24
+    episodes = [(_random_frames(0, 12, size), "task a"), (_random_frames(1, 9, size), "task b")]
+    episodes.append((_random_frames(2, 7, size), "task a"))
+
+    def create(name):
+        features = dataset_features(size, use_videos=False)
+        return LeRobotDataset.create("local/x", 25, features, root=tmp_path / name, use_videos=False)
+
+    reference = create("reference")
+    for frames, task in episodes:
+        write_episode(reference, {"frames": frames, "labels": {"task": task}})
+    reference.finalize()
+    fast = create("fast")
+    appender = EpisodeAppender(fast)
+    for frames, task in episodes:
+        appender.append(encode_episode(frames, full_features(size, False), 25), task)
+    appender.close()
+    fast.finalize()
+
+    expected, got = _dataset_files(tmp_path / "reference"), _dataset_files(tmp_path / "fast")
+    assert list(got) == list(expected)
+    for name, content in expected.items():
+        if isinstance(content, tuple):
+            assert got[name][0].equals(content[0]), name
+            assert got[name][1] == content[1], name
+        else:
+            assert got[name] == content, name
+
+
+def test_record_reload_and_resume(tmp_path, monkeypatch):
+    """A run that fails mid-way keeps its finished episodes; resuming it gives the uninterrupted dataset."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    def args(root):
+        return [
+            "--task=insertion",
+            "--image_size=32",
+            "--workers=1",
+            f"--root={root}",
+            "--repo_id=local/vital_test",
+            "--quality_mix={good: 0.5, misaligned: 0.5}",
+            "--episode_length=40",
+        ]
+
+    root, fresh = tmp_path / "ds", tmp_path / "fresh"
+    record_one = record_sim.record_episode
+
+    def fail_on_episode_2(plan):
+        if plan["episode_index"] == 2:
+            raise RuntimeError("simulated crash")
+        return record_one(plan)
+
+    monkeypatch.setattr(record_sim, "record_episode", fail_on_episode_2)
+    with pytest.raises(RuntimeError, match="simulated crash"):
+        main([*args(root), "--num_episodes=3"])
+    monkeypatch.setattr(record_sim, "record_episode", record_one)
+    assert LeRobotDataset("local/vital_test", root=root).num_episodes == 2
+    assert len((root / LABELS_FILE).read_text().splitlines()) == 2
+    main([*args(root), "--num_episodes=3"])
+    main([*args(fresh), "--num_episodes=3"])
 
     dataset = LeRobotDataset("local/vital_test", root=root)
     assert dataset.num_episodes == 3 and dataset.fps == 25
@@ -57,6 +145,14 @@ def test_record_reload_and_resume(tmp_path):
     assert item["label.contact_state"].dtype.is_floating_point is False
     assert 0.0 <= float(item["label.progress"]) <= 1.0
 
+    rows = [
+        pa.concat_tables(pq.read_table(p) for p in sorted((r / "data").rglob("*.parquet")))
+        for r in (root, fresh)
+    ]
+    assert rows[0].replace_schema_metadata(None).equals(rows[1].replace_schema_metadata(None))
+    assert (root / "meta/stats.json").read_text() == (fresh / "meta/stats.json").read_text()
+    assert (root / LABELS_FILE).read_text() == (fresh / LABELS_FILE).read_text()
+
     labels = [json.loads(line) for line in (root / LABELS_FILE).read_text().splitlines()]
     assert [row["episode_index"] for row in labels] == [0, 1, 2]
     lengths = dataset.meta.episodes["length"]
@@ -65,7 +161,7 @@ def test_record_reload_and_resume(tmp_path):
         assert row["goal"] in ("left", "right") and row["quality"] in ("good", "misaligned")
         assert isinstance(row["visual_success"], bool) and isinstance(row["contact_success"], bool)
     with pytest.raises(FileExistsError, match="resume"):
-        main([*args, "--num_episodes=4", "--resume=false"])
+        main([*args(root), "--num_episodes=4", "--resume=false"])
 
 
 @pytest.mark.slow

@@ -164,7 +164,10 @@ def test_tactile_imprint_grows_with_force():
     pad_pos, pad_mat = np.zeros(3), np.eye(3).ravel()
     peg = (GEOM_CYLINDER, np.array([0.01, 0.03, 0.0]), np.array([0.0, 0.01, 0.0]), np.eye(3).ravel())
     gap = renderer.gap_map(pad_pos, pad_mat, [peg])
-    assert gap.shape == (g, g) and gap.min() == pytest.approx(0.0, abs=1e-6)
+    # The gel points nearest the peg's axis sit half a grid cell beside it: gap sqrt(c^2 + r^2) - r there.
+    half_cell, radius = renderer.config.pad_half_u / g, 0.01
+    assert gap.shape == (g, g)
+    assert gap.min() == pytest.approx(np.hypot(half_cell, radius) - radius, abs=1e-9)
     idle = renderer.render(None, 0.0).astype(float)
     areas, energies, depths = [], [], []
     for force in (1.0, 3.0, 6.0, 10.0, 15.0, 25.0):
