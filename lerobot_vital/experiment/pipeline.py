@@ -80,6 +80,8 @@ class ExperimentConfig:
         eval_seed: first lerobot-eval seed; the same seeds for every method.
         num_candidates: N of the steered methods.
         device: torch device for training and evaluation.
+        num_threads: CPU threads per stage process (OMP_NUM_THREADS); 0 keeps the library default. On a
+            shared 2-core machine 1 thread made base-policy training steps about 3x faster than 2.
         results_dir: where the report stage writes JSON, markdown and PNGs.
         base_args / world_model_args / verifier_args / eval_args: extra arguments appended to the stage's
             command line (e.g. shorter schedules for a smoke run).
@@ -108,6 +110,7 @@ class ExperimentConfig:
     eval_seed: int = 100000
     num_candidates: int = 10
     device: str = "cpu"
+    num_threads: int = 0
     results_dir: str = "benchmarks/results"
     base_args: list[str] = field(default_factory=list)
     world_model_args: list[str] = field(default_factory=list)
@@ -136,12 +139,14 @@ def _bin(name: str) -> str:
     return str(local) if local.exists() else (shutil.which(name) or name)
 
 
-def run(cmd: list[str], log: Path, cwd: Path = REPO_ROOT) -> None:
-    """Run a stage command, teeing output to ``log``; raise with the log's tail on failure."""
+def run(cmd: list[str], log: Path, cwd: Path = REPO_ROOT, num_threads: int = 0) -> None:
+    """Run a stage command, appending its output to ``log``; raise with the log's tail on failure."""
     log.parent.mkdir(parents=True, exist_ok=True)
     logger.info("$ %s", shlex.join(cmd))
     env = {**os.environ, "HF_HUB_OFFLINE": os.environ.get("HF_HUB_OFFLINE", "1")}
     env.setdefault("MUJOCO_GL", "egl")
+    if num_threads > 0:
+        env["OMP_NUM_THREADS"] = env["MKL_NUM_THREADS"] = str(num_threads)
     with open(log, "a") as f:
         f.write(f"$ {shlex.join(cmd)}\n")
         f.flush()
@@ -153,6 +158,9 @@ def run(cmd: list[str], log: Path, cwd: Path = REPO_ROOT) -> None:
 
 class TaskRun:
     """Paths and stage implementations of one task."""
+
+    def run(self, cmd: list[str], log_name: str) -> None:
+        run(cmd, self.logs / log_name, num_threads=self.cfg.num_threads)
 
     def __init__(self, cfg: ExperimentConfig, task: str) -> None:
         self.cfg, self.task = cfg, task
@@ -201,7 +209,7 @@ class TaskRun:
         ]
         if policy is not None:
             cmd += [f"--policy_path={policy}", f"--policy_device={self.cfg.device}"]
-        run(cmd, self.logs / f"{root.name}.log")
+        self.run(cmd, f"{root.name}.log")
 
     # --- stages -----------------------------------------------------------------------------------
     def stage_demos(self) -> None:
@@ -212,7 +220,7 @@ class TaskRun:
         done = out / "checkpoints" / f"{self.cfg.base_steps:06d}"
         if done.exists():
             return
-        log = self.logs / f"{out.name}.log"
+        log = f"{out.name}.log"
         last = self.base_checkpoint(variant)
         if last.exists():  # resume from the last complete checkpoint
             cmd = [_bin("lerobot-train"), f"--config_path={last / 'train_config.json'}", "--resume=true"]
@@ -237,7 +245,7 @@ class TaskRun:
             ]
             if self.cfg.push_to_hub:
                 cmd += ["--policy.push_to_hub=true", f"--policy.repo_id={self.repo(out.name)}"]
-        run(cmd, log)
+        self.run(cmd, log)
 
     def stage_base(self) -> None:
         self._train_base("base")
@@ -280,7 +288,7 @@ class TaskRun:
     def _train_world_model(self, config: str, name: str) -> None:
         if (self.world_model(name) / "config.json").is_file():
             return
-        run(
+        self.run(
             [
                 _bin("lerobot-vital-train-world-model"),
                 f"--config_path={config}",
@@ -292,7 +300,7 @@ class TaskRun:
                 *([f"--hub_repo_id={self.repo('world-model-' + name)}"] if self.cfg.push_to_hub else []),
                 *self.cfg.world_model_args,
             ],
-            self.logs / f"world_model_{name}.log",
+            f"world_model_{name}.log",
         )
 
     def stage_world_model(self) -> None:
@@ -307,7 +315,7 @@ class TaskRun:
             self.verifier("tactile") / "config.json"
         ).is_file():
             return
-        run(
+        self.run(
             [
                 _bin("lerobot-vital-train-verifiers"),
                 f"--dataset_root={self.wm_data}",
@@ -317,7 +325,7 @@ class TaskRun:
                 f"--device={self.cfg.device}",
                 *self.cfg.verifier_args,
             ],
-            self.logs / "verifiers.log",
+            "verifiers.log",
         )
 
     def stage_eval_models(self) -> None:
@@ -326,7 +334,7 @@ class TaskRun:
             out = wm_eval / name
             if (out / "metrics.json").is_file() or not (self.world_model(name) / "config.json").is_file():
                 continue
-            run(
+            self.run(
                 [
                     _bin("lerobot-vital-eval-world-model"),
                     f"--model_path={self.world_model(name)}",
@@ -335,11 +343,11 @@ class TaskRun:
                     f"--output_dir={out}",
                     f"--cache.cache_dir={self.cache_dir(name)}",
                 ],
-                self.logs / f"eval_world_model_{name}.log",
+                f"eval_world_model_{name}.log",
             )
         out = self.dir / "verifiers" / "eval"
         if not (out / "preference_accuracy.json").is_file():
-            run(
+            self.run(
                 [
                     _bin("lerobot-vital-eval-verifiers"),
                     f"--visual={self.verifier('visual')}",
@@ -350,7 +358,7 @@ class TaskRun:
                     f"--output_dir={out}",
                     f"--phase_plans=[{REPO_ROOT / 'configs' / 'phase_plans' / (self.task + '.yaml')}]",
                 ],
-                self.logs / "eval_verifiers.log",
+                "eval_verifiers.log",
             )
 
     def eval_dir(self, method: str, goal: str) -> Path:
@@ -369,7 +377,7 @@ class TaskRun:
                 if out.exists():
                     shutil.rmtree(out)  # an interrupted evaluation: redo it whole
                 out.parent.mkdir(parents=True, exist_ok=True)
-                run(self.eval_command(method, goal, out), self.logs / f"eval_{method}_{goal}.log")
+                self.run(self.eval_command(method, goal, out), f"eval_{method}_{goal}.log")
 
     def eval_command(self, method: str, goal: str, out: Path) -> list[str]:
         mode, horizon, variant = METHODS[method]
