@@ -19,6 +19,7 @@ import draccus
 import torch
 from tqdm import tqdm
 
+from lerobot_vital.scripts._cli import run_cli
 from lerobot_vital.scripts.train_verifiers import held_out_episodes, load_world_model_or_none
 from lerobot_vital.steering.interfaces import LatentWorldModel
 from lerobot_vital.verifiers import load_tactile_verifier, load_visual_verifier
@@ -227,10 +228,7 @@ def evaluate(cfg: EvalVerifiersConfig) -> dict:
 
 
 def main() -> None:
-    try:
-        evaluate()
-    except (ValueError, KeyError, FileNotFoundError, RuntimeError) as e:
-        raise SystemExit(f"lerobot-vital-eval-verifiers: error: {e}") from e
+    run_cli(evaluate, "lerobot-vital-eval-verifiers")
 
 
 if __name__ == "__main__":

@@ -6,7 +6,6 @@
 Writes ``metrics.json``, prints a table (model vs. copy-last-frame) and saves ``rollout.png``.
 """
 
-
 import json
 import logging
 from dataclasses import dataclass, field
@@ -15,6 +14,7 @@ from pathlib import Path
 import draccus
 import torch
 
+from lerobot_vital.scripts._cli import run_cli
 from lerobot_vital.world_model.cache import (
     FRAMES_DIR,
     CacheConfig,
@@ -88,10 +88,19 @@ def evaluate(cfg: EvalWorldModelConfig) -> dict:
         _, episodes = split_episodes(frames.episode_index, cfg.num_val_episodes, cfg.seed)
     latents = load_latent_cache(build_latent_cache(model, frames, root, cfg.cache))
     results = sliding_window_image_metrics(
-        model, latents, frames, episodes, cfg.max_windows, seed=cfg.seed, compute_fid=cfg.fid,
-        light_azimuths=tuple(cfg.light_azimuths), light_elevation=cfg.light_elevation,
+        model,
+        latents,
+        frames,
+        episodes,
+        cfg.max_windows,
+        seed=cfg.seed,
+        compute_fid=cfg.fid,
+        light_azimuths=tuple(cfg.light_azimuths),
+        light_elevation=cfg.light_elevation,
     )
-    results["latent_rollout"] = latent_rollout_errors(model, latents, frames, episodes, cfg.rollout_chunks, cfg.max_windows)
+    results["latent_rollout"] = latent_rollout_errors(
+        model, latents, frames, episodes, cfg.rollout_chunks, cfg.max_windows
+    )
     results["episodes"] = episodes
     out = Path(cfg.output_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -100,14 +109,16 @@ def evaluate(cfg: EvalWorldModelConfig) -> dict:
     print(format_table(results))
     lr = results["latent_rollout"]
     for h in range(1, cfg.rollout_chunks + 1):
-        print(f"latent MSE after {h} chunk(s): model {lr[f'latent_mse/{h}']:.4f}  copy-last "
-              f"{lr[f'copy_mse/{h}']:.4f}  improvement {100 * lr[f'improvement/{h}']:.1f}%")
+        print(
+            f"latent MSE after {h} chunk(s): model {lr[f'latent_mse/{h}']:.4f}  copy-last "
+            f"{lr[f'copy_mse/{h}']:.4f}  improvement {100 * lr[f'improvement/{h}']:.1f}%"
+        )
     print(f"wrote {out / 'metrics.json'} and {out / 'rollout.png'}")
     return results
 
 
 def main() -> None:
-    evaluate()
+    run_cli(evaluate, "lerobot-vital-eval-world-model")
 
 
 if __name__ == "__main__":

@@ -11,6 +11,7 @@ import logging
 import draccus
 
 from lerobot_vital.experiment.pipeline import ExperimentConfig, run_experiment
+from lerobot_vital.scripts._cli import run_cli
 
 
 @draccus.wrap()
@@ -20,7 +21,7 @@ def experiment(cfg: ExperimentConfig) -> None:
 
 
 def main() -> None:
-    experiment()
+    run_cli(experiment, "lerobot-vital-experiment")
 
 
 if __name__ == "__main__":

@@ -26,6 +26,7 @@ from typing import Any
 
 import draccus
 
+from lerobot_vital.scripts._cli import run_cli
 from lerobot_vital.verifiers.task_texts import DEFAULT_PHASE_PLANS
 
 logger = logging.getLogger(__name__)
@@ -191,10 +192,7 @@ def plan_phases(cfg: PlanPhasesConfig) -> dict[str, Any]:
 
 
 def main() -> None:
-    try:
-        plan_phases()
-    except (ValueError, KeyError, FileNotFoundError, RuntimeError) as e:
-        raise SystemExit(f"lerobot-vital-plan-phases: error: {e}") from e
+    run_cli(plan_phases, "lerobot-vital-plan-phases")
 
 
 if __name__ == "__main__":

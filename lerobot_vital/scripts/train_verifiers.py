@@ -18,6 +18,7 @@ import draccus
 import torch
 from tqdm import tqdm
 
+from lerobot_vital.scripts._cli import run_cli
 from lerobot_vital.steering.interfaces import LatentWorldModel
 from lerobot_vital.verifiers.data import (
     Episode,
@@ -275,10 +276,7 @@ def train(cfg: TrainVerifiersConfig) -> dict:
 
 
 def main() -> None:
-    try:
-        train()
-    except (ValueError, KeyError, FileNotFoundError, RuntimeError) as e:
-        raise SystemExit(f"lerobot-vital-train-verifiers: error: {e}") from e
+    run_cli(train, "lerobot-vital-train-verifiers")
 
 
 if __name__ == "__main__":

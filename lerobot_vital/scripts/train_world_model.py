@@ -6,12 +6,12 @@
 Re-running the same command resumes every stage (caches and checkpoints) where it stopped.
 """
 
-
 import json
 import logging
 
 import draccus
 
+from lerobot_vital.scripts._cli import run_cli
 from lerobot_vital.world_model.pipeline import TrainWorldModelConfig, run_training
 
 
@@ -23,7 +23,7 @@ def train(cfg: TrainWorldModelConfig) -> None:
 
 
 def main() -> None:
-    train()
+    run_cli(train, "lerobot-vital-train-world-model")
 
 
 if __name__ == "__main__":
