@@ -473,16 +473,30 @@ def write_episode(dataset, episode: dict) -> None:
     dataset.save_episode()
 
 
+WORKER_PRELOAD = (  # imported once in the fork server, so each worker starts without importing them
+    "lerobot_vital.envs.vital_sim_env",
+    "lerobot_vital.envs.experts",
+    "datasets",
+    "lerobot.datasets.compute_stats",
+    "lerobot.datasets.feature_utils",
+    "lerobot.datasets.image_writer",
+)
+
+
 def _start_workers(cfg: RecordSimConfig):
     """Pool of `cfg.workers` simulation processes (None for 1: episodes then run in this process).
 
-    On POSIX the workers are forked from this process, which has already imported LeRobot and this
-    package (a fresh interpreter spends 5-15 s importing them on a shared 2-core host). Call it before
-    this process opens any dataset, so no parquet reader threads exist at the fork.
+    Workers come from a fork server (POSIX) that imports `WORKER_PRELOAD` once: plain fork is unsafe
+    once this process has run threaded native code (a pool forked from a process that had used
+    torch and pyarrow deadlocked), and a spawned interpreter per worker would import everything again.
     """
     if cfg.workers == 1:
         return None
-    context = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+    if "forkserver" in mp.get_all_start_methods():
+        context = mp.get_context("forkserver")
+        context.set_forkserver_preload(list(WORKER_PRELOAD))
+    else:
+        context = mp.get_context("spawn")
     return context.Pool(cfg.workers, initializer=_worker_init, initargs=(cfg,))
 
 

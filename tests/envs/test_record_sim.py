@@ -188,3 +188,32 @@ def test_lerobot_eval_runs_one_episode(tmp_path, tiny_policy_dir):
     assert info["overall"]["n_episodes"] == 1
     assert np.isfinite(info["overall"]["avg_sum_reward"])
     assert list(out.rglob("*.mp4")), "lerobot-eval rendered no video"
+
+
+def test_record_policy_rollouts(tmp_path, tiny_policy_dir):
+    """--policy_path records rollouts of a LeRobot policy (a random-weight diffusion policy at 32x32), here
+    in 2 worker processes."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    root = tmp_path / "rollouts"
+    args = [
+        "--task=wipe",
+        "--image_size=32",
+        "--episode_length=16",
+        "--workers=2",
+        f"--policy_path={tiny_policy_dir}",
+        f"--root={root}",
+        "--repo_id=local/vital_rollouts",
+    ]
+    main([*args, "--num_episodes=2"])
+    dataset = LeRobotDataset("local/vital_rollouts", root=root)
+    assert dataset.num_episodes == 2 and dataset.num_frames == 32
+    item = dataset[3]
+    assert item["observation.images.front"].shape == (3, 32, 32) and item["action"].shape == (7,)
+    assert item["task"] in ("wipe the orange marks", "wipe the black marks")
+    labels = [json.loads(line) for line in (root / LABELS_FILE).read_text().splitlines()]
+    assert [label["episode_index"] for label in labels] == [0, 1]
+    assert [label["goal"] for label in labels] == ["orange", "black"]
+    for label in labels:
+        assert label["source"] == "policy" and label["quality"] == "policy"
+        assert label["policy_path"] == str(tiny_policy_dir) and label["length"] == 16
