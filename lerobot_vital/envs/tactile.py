@@ -95,13 +95,30 @@ def _interp_matrix(n_out: int, n_in: int) -> np.ndarray:
     return a
 
 
+_BLUR_TAPS = np.array([1.0, 2.0, 3.0, 2.0, 1.0], np.float32) / 9.0
+
+
+def _edge_index(n: int) -> np.ndarray:
+    """Indices of a length-n axis padded by 2 with its edge values (what `np.pad(mode="edge")` does)."""
+    return np.clip(np.arange(-2, n + 2), 0, n - 1)
+
+
 def _blur(h: np.ndarray) -> np.ndarray:
-    """Separable [1 2 3 2 1]/9 blur with edge padding: the gel spreads an indentation over ~1.5 mm."""
-    k = np.array([1.0, 2.0, 3.0, 2.0, 1.0], np.float32) / 9.0
-    p = np.pad(h, 2, mode="edge")
-    h = sum(k[i] * p[i : i + h.shape[0], 2:-2] for i in range(5))
-    p = np.pad(h, ((0, 0), (2, 2)), mode="edge")
-    return sum(k[i] * p[:, i : i + h.shape[1]] for i in range(5))
+    """Separable [1 2 3 2 1]/9 blur with edge padding: the gel spreads an indentation over ~1.5 mm.
+
+    The taps are accumulated in order (rows, then columns) into one buffer, as a sum of shifted copies.
+    """
+    k = _BLUR_TAPS
+    n, m = h.shape
+    p = h[_edge_index(n)]  # (n + 4, m)
+    rows = k[0] * p[0:n]
+    for i in range(1, 5):
+        rows += k[i] * p[i : i + n]
+    p = rows[:, _edge_index(m)]  # (n, m + 4)
+    out = k[0] * p[:, 0:m]
+    for i in range(1, 5):
+        out += k[i] * p[:, i : i + m]
+    return out
 
 
 class GelSightRenderer:
@@ -117,6 +134,8 @@ class GelSightRenderer:
         v = cfg.pad_half_v - (np.arange(g) + 0.5) / g * 2 * cfg.pad_half_v
         vv, uu = np.meshgrid(v, u, indexing="ij")
         self.grid_uv = np.stack([uu.ravel(), vv.ravel()], axis=-1)  # (G*G, 2)
+        self._grid_local = np.zeros((g * g, 3))  # gel points in the face frame (u -> x, v -> z)
+        self._grid_local[:, 0], self._grid_local[:, 2] = self.grid_uv[:, 0], self.grid_uv[:, 1]
         self._up = _interp_matrix(s, g)  # (S, G)
         # Pixel coordinates in marker-spacing units for the marker pattern.
         pix = (np.arange(s, dtype=np.float32) + 0.5) / s
@@ -148,9 +167,7 @@ class GelSightRenderer:
         """
         g = self.config.grid
         rot = pad_mat.reshape(3, 3)
-        local = np.zeros((g * g, 3))
-        local[:, 0], local[:, 2] = self.grid_uv[:, 0], self.grid_uv[:, 1]
-        points = pad_pos + local @ rot.T  # (G*G, 3)
+        points = pad_pos + self._grid_local @ rot.T  # (G*G, 3)
         gap = np.full(g * g, np.inf)
         for geom_type, size, pos, mat in geoms:
             gap = np.minimum(gap, geom_sdf(points, geom_type, size, pos, mat))

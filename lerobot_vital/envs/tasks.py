@@ -93,6 +93,8 @@ class SimTask:
         self.model, self.data, self.home = model, data, home
         self._mj = mujoco
         self.object_geom_ids = {model.geom(n).id for n in self.object_geoms}
+        self._object_body_id = model.body(self.object_body).id if self.object_body else -1
+        self._tcp_site = model.site("tcp").id
         self.goal = GOALS[self.name][0]
         self._rel_pose: np.ndarray | None = None
         self.slipping = False
@@ -127,14 +129,14 @@ class SimTask:
 
     # --- helpers ---------------------------------------------------------------------------------------
     def object_pos(self) -> np.ndarray:
-        return self.data.body(self.object_body).xpos.copy()
+        return self.data.xpos[self._object_body_id].copy()
 
     def object_yaw(self) -> float:
-        return _yaw_of(self.data.body(self.object_body).xquat)
+        return _yaw_of(self.data.xquat[self._object_body_id])
 
     def _object_in_tcp(self) -> np.ndarray:
-        tcp = self.data.site("tcp")
-        return tcp.xmat.reshape(3, 3).T @ (self.object_pos() - tcp.xpos)
+        d, site = self.data, self._tcp_site
+        return d.site_xmat[site].reshape(3, 3).T @ (self.object_pos() - d.site_xpos[site])
 
     def _set_free_body(self, joint: str, pos: np.ndarray, yaw: float) -> None:
         adr = self.model.joint(joint).qposadr[0]

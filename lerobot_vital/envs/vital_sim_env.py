@@ -78,6 +78,8 @@ class VitalSimEnv(gym.Env):
         self._gel_id = m.geom("gel").id
         self._left_id = m.geom("pad_left").id
         self._gel_body = m.body("finger_right").id
+        self._tcp_site = m.site("tcp").id
+        self._ee_body = m.body("ee").id
         self._pairs = {}  # name -> (is in group a, is in group b), boolean masks over geom ids
         for name, (a, b) in self.task_logic.force_pairs.items():
             in_a, in_b = np.zeros(m.ngeom, bool), np.zeros(m.ngeom, bool)
@@ -150,7 +152,7 @@ class VitalSimEnv(gym.Env):
 
     def step(self, action):
         action = np.clip(np.asarray(action, np.float64).reshape(7), -1.0, 1.0)
-        tcp = self.data.site("tcp").xpos
+        tcp = self.data.site_xpos[self._tcp_site]
         target = self.setpoint[:3] + action[:3] * MAX_DELTA_POS
         target = np.clip(target, WORKSPACE_LOW, WORKSPACE_HIGH)
         target = tcp + np.clip(target - tcp, -MAX_LEAD, MAX_LEAD)
@@ -301,7 +303,8 @@ class VitalSimEnv(gym.Env):
         self._images = self._render_images()
         d = self.data
         width = sum(d.qpos[a] for a in self._finger_qpos)
-        agent_pos = np.concatenate([d.site("tcp").xpos, d.body("ee").xquat, [width]]).astype(np.float32)
+        tcp, quat = d.site_xpos[self._tcp_site], d.xquat[self._ee_body]
+        agent_pos = np.concatenate([tcp, quat, [width]]).astype(np.float32)
         return {"pixels": dict(self._images), "agent_pos": agent_pos}
 
     def _info(self, result: dict) -> dict:
