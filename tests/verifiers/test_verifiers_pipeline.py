@@ -1,5 +1,6 @@
 import json
 import math
+from pathlib import Path
 
 import pytest
 import torch
@@ -76,7 +77,15 @@ def test_train_and_eval_end_to_end(toy_dataset_root, tiny_text_encoder_dir, tmp_
         tactile=train_verifiers.TactileTrainArgs(hidden_dim=16, steps=200, batch_size=32),
     )
     info = train_verifiers.run(cfg, world_model=ToyWorldModel())
-    assert len(info["val_episodes"]) == 2
+    # The held-out split is stratified by outcome: at least one episode of every outcome group.
+    labels = [json.loads(x) for x in (Path(toy_dataset_root) / "meta" / "vital_episode_labels.jsonl").open()]
+    groups = {(r["visual_success"], r["contact_success"]) for r in labels}
+    held_out = {
+        (r["visual_success"], r["contact_success"])
+        for r in labels
+        if r["episode_index"] in info["val_episodes"]
+    }
+    assert len(info["val_episodes"]) >= 2 and held_out == groups
     assert set(info["tactile"]["contact_state_counts"]) >= {"no_contact", "light", "firm"}
     visual = load_visual_verifier(out / "visual")
     tactile = load_tactile_verifier(out / "tactile")
