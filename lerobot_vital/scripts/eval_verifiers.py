@@ -223,7 +223,6 @@ def merge_results(files: list[str], out: Path) -> dict:
 
 @draccus.wrap()
 def evaluate(cfg: EvalVerifiersConfig) -> dict:
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
     return run(cfg)
 
 

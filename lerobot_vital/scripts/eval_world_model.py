@@ -7,7 +7,6 @@ Writes ``metrics.json``, prints a table (model vs. copy-last-frame) and saves ``
 """
 
 import json
-import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -72,7 +71,6 @@ def format_table(results: dict) -> str:
 
 @draccus.wrap()
 def evaluate(cfg: EvalWorldModelConfig) -> dict:
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
     torch.manual_seed(cfg.seed)
     model = load_world_model(cfg.model_path)
     mc = model.config

@@ -6,7 +6,6 @@
 See ``lerobot_vital.experiment.pipeline`` for the stages and their outputs.
 """
 
-import logging
 
 import draccus
 
@@ -16,7 +15,6 @@ from lerobot_vital.scripts._cli import run_cli
 
 @draccus.wrap()
 def experiment(cfg: ExperimentConfig) -> None:
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
     run_experiment(cfg)
 
 

@@ -180,7 +180,6 @@ def make_plan(
 
 @draccus.wrap()
 def plan_phases(cfg: PlanPhasesConfig) -> dict[str, Any]:
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
     plan = make_plan(cfg)
     out = Path(cfg.output)
     out.parent.mkdir(parents=True, exist_ok=True)

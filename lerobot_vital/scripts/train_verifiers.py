@@ -272,7 +272,6 @@ def run(cfg: TrainVerifiersConfig, world_model: LatentWorldModel | None = None) 
 
 @draccus.wrap()
 def train(cfg: TrainVerifiersConfig) -> dict:
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
     return run(cfg)
 
 

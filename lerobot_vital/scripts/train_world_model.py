@@ -7,7 +7,6 @@ Re-running the same command resumes every stage (caches and checkpoints) where i
 """
 
 import json
-import logging
 
 import draccus
 
@@ -17,7 +16,6 @@ from lerobot_vital.world_model.pipeline import TrainWorldModelConfig, run_traini
 
 @draccus.wrap()
 def train(cfg: TrainWorldModelConfig) -> None:
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
     _, info = run_training(cfg)
     print(json.dumps({k: v for k, v in info.items() if k not in ("train_episodes",)}, indent=2))
 

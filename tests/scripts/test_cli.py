@@ -1,0 +1,11 @@
+import subprocess
+import sys
+
+
+def test_bad_config_value_is_one_line_naming_the_field():
+    code = "import sys; sys.argv = ['x', '--tasks=[cook]']; from lerobot_vital.scripts.experiment import main; main()"
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 1
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith("lerobot-vital-experiment: error:") and "tasks: unknown task 'cook'" in last
+    assert "Traceback" not in proc.stderr
