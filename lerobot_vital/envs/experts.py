@@ -272,3 +272,16 @@ class ScriptedExpert:
         yield from self._hold(4)
         yield from self._hold(4, grip=-1.0)
         yield from self._goto(self._tcp() + [0, 0, 0.05])
+
+
+def expert_episode(env, quality: str, seed: int, goal: str | None = None):
+    """Run one scripted episode, yielding ``(obs, info)`` after the reset and after every step."""
+    obs, info = env.reset(seed=seed, options={"goal": goal} if goal else None)
+    expert = ScriptedExpert(env, quality, seed=seed)
+    expert.reset()
+    yield obs, info
+    for _ in range(env._max_episode_steps):
+        obs, _, terminated, truncated, info = env.step(expert.act(obs))
+        yield obs, info
+        if terminated or truncated:
+            return

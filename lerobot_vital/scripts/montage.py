@@ -52,19 +52,11 @@ class MontageConfig:
 
 def episode_frames(task: str, goal: str, quality: str, image_size: int, seed: int) -> tuple[list[dict], str]:
     """Observations of one scripted episode (until success or the step limit) and its instruction."""
-    from lerobot_vital.envs.experts import ScriptedExpert
+    from lerobot_vital.envs.experts import expert_episode
     from lerobot_vital.envs.vital_sim_env import VitalSimEnv
 
     env = VitalSimEnv(task, GOALS[task][0] if goal == "random" else goal, image_size)
-    obs, _ = env.reset(seed=seed)
-    expert = ScriptedExpert(env, quality, seed=seed)
-    expert.reset()
-    frames = [obs["pixels"]]
-    for _ in range(env._max_episode_steps):
-        obs, _, terminated, truncated, _ = env.step(expert.act(obs))
-        frames.append(obs["pixels"])
-        if terminated or truncated:
-            break
+    frames = [obs["pixels"] for obs, _ in expert_episode(env, quality, seed)]
     instruction = env.task_description
     env.close()
     return frames, instruction

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from lerobot_vital.envs import GOALS, INSTRUCTIONS, TASKS, ContactState, VitalSimEnvConfig, gym_id
-from lerobot_vital.envs.experts import ScriptedExpert, grip_command, validate_quality_mix
+from lerobot_vital.envs.experts import ScriptedExpert, expert_episode, grip_command, validate_quality_mix
 from lerobot_vital.envs.tactile import GEOM_CYLINDER, GelSightRenderer
 from lerobot_vital.envs.vital_sim_env import VitalSimEnv
 
@@ -19,17 +19,8 @@ SMALL = 16  # image side for tests that only need the physics and labels
 
 def run_expert(env: VitalSimEnv, quality: str, seed: int, goal: str | None = None) -> dict:
     """Final info of one expert episode, plus the per-step `contact_states` list."""
-    options = {"goal": goal} if goal else None
-    obs, info = env.reset(seed=seed, options=options)
-    expert = ScriptedExpert(env, quality, seed=seed)
-    expert.reset()
-    states = [info["contact_state"]]
-    for _ in range(env._max_episode_steps):
-        obs, _, terminated, truncated, info = env.step(expert.act(obs))
-        states.append(info["contact_state"])
-        if terminated or truncated:
-            break
-    return info | {"contact_states": states}
+    infos = [info for _, info in expert_episode(env, quality, seed, goal)]
+    return infos[-1] | {"contact_states": [info["contact_state"] for info in infos]}
 
 
 @pytest.fixture(scope="module")
