@@ -11,6 +11,7 @@ never overwrites a finished artifact. Stages, in order:
 ``world_model``  joint world model (+ vision-only / tactile-only ablations)     lerobot-vital-train-world-model
 ``verifiers``    progress reward model + tactile alignment head                 lerobot-vital-train-verifiers
 ``eval_models``  world-model metrics and verifier preference accuracy           lerobot-vital-eval-*
+``bundle``       base + world model + verifiers + plan in one policy directory  VitalSteeredPolicy.save_pretrained
 ``eval``         every steering method, 10 trials per goal, fixed seeds          lerobot-eval
 ``report``       tables, plots and JSON in ``benchmarks/results``              lerobot_vital.experiment.report
 """
@@ -41,6 +42,7 @@ STAGES = (
     "ablations",
     "verifiers",
     "eval_models",
+    "bundle",
     "eval",
     "report",
 )
@@ -86,6 +88,11 @@ class ExperimentConfig:
         base_args / world_model_args / verifier_args / eval_args: extra arguments appended to the stage's
             command line (e.g. shorter schedules for a smoke run).
         push_to_hub / hub_namespace: upload datasets and models (``<namespace>/vital-sim-<task>-<what>``).
+        bundle_dir: where the ``bundle`` stage writes one steered-policy directory per task
+            (``<bundle_dir>/<task>``); empty = ``<root>/<task>/bundle``.
+        bundle_dtype: storage dtype of the bundle's weights (float16 halves it; loading casts back).
+        use_bundle: the ``eval`` stage evaluates the bundles instead of the trained models, so a shipped
+            bundle needs no training stage (vision-only base only: ``*_vt`` methods are skipped).
     """
 
     root: str = "/work/vital_runs"
@@ -118,6 +125,9 @@ class ExperimentConfig:
     eval_args: list[str] = field(default_factory=list)
     push_to_hub: bool = False
     hub_namespace: str | None = None
+    bundle_dir: str = ""
+    bundle_dtype: str = "float16"
+    use_bundle: bool = False
 
     def __post_init__(self) -> None:
         for t in self.tasks:
@@ -188,6 +198,12 @@ class TaskRun:
 
     def verifier(self, kind: str) -> Path:
         return self.dir / "verifiers" / kind
+
+    def phase_plan(self) -> Path:
+        return REPO_ROOT / "configs" / "phase_plans" / f"{self.task}.yaml"
+
+    def bundle(self) -> Path:
+        return Path(self.cfg.bundle_dir) / self.task if self.cfg.bundle_dir else self.dir / "bundle"
 
     @staticmethod
     def dataset_done(root: Path, episodes: int) -> bool:
@@ -356,10 +372,28 @@ class TaskRun:
                     f"--dataset_root={self.wm_data}",
                     f"--repo_id={self.repo('wm_data')}",
                     f"--output_dir={out}",
-                    f"--phase_plans=[{REPO_ROOT / 'configs' / 'phase_plans' / (self.task + '.yaml')}]",
+                    f"--phase_plans=[{self.phase_plan()}]",
                 ],
                 "eval_verifiers.log",
             )
+
+    def stage_bundle(self) -> None:
+        from lerobot_vital.experiment.bundle import write_bundle
+
+        out = self.bundle()
+        if (out / "config.json").is_file():
+            return
+        write_bundle(
+            out,
+            base_policy_path=self.base_checkpoint(),
+            world_model_path=self.world_model(),
+            visual_verifier_path=self.verifier("visual"),
+            tactile_verifier_path=self.verifier("tactile"),
+            phase_plan_path=self.phase_plan(),
+            dtype=self.cfg.bundle_dtype,
+            num_candidates=self.cfg.num_candidates,
+        )
+        logger.info("[%s] bundle written to %s", self.task, out)
 
     def eval_dir(self, method: str, goal: str) -> Path:
         return self.dir / "eval" / method / goal
@@ -367,7 +401,15 @@ class TaskRun:
     def stage_eval(self) -> None:
         for method in self.cfg.methods:
             mode, horizon, variant = METHODS[method]
-            if not self.base_checkpoint(variant).exists():
+            if self.cfg.use_bundle:
+                if variant != "base":
+                    logger.warning("skipping %s on %s: bundles hold the vision-only base", method, self.task)
+                    continue
+                if not (self.bundle() / "config.json").is_file():
+                    raise FileNotFoundError(
+                        f"use_bundle: no steered-policy bundle at {self.bundle()} (run the 'bundle' stage)"
+                    )
+            elif not self.base_checkpoint(variant).exists():
                 logger.warning("skipping %s on %s: no %s checkpoint", method, self.task, variant)
                 continue
             for goal in GOALS[self.task]:
@@ -381,14 +423,26 @@ class TaskRun:
 
     def eval_command(self, method: str, goal: str, out: Path) -> list[str]:
         mode, horizon, variant = METHODS[method]
+        if self.cfg.use_bundle:
+            policy = [f"--policy.path={self.bundle()}"]
+        else:
+            policy = [
+                "--policy.type=vital_steered",
+                f"--policy.base_policy_path={self.base_checkpoint(variant)}",
+                f"--policy.phase_plan_path={self.phase_plan()}",
+            ]
+            if mode != "base":
+                policy += [
+                    f"--policy.world_model_path={self.world_model()}",
+                    f"--policy.visual_verifier_path={self.verifier('visual')}",
+                    f"--policy.tactile_verifier_path={self.verifier('tactile')}",
+                ]
         cmd = [
             _bin("lerobot-eval"),
-            "--policy.type=vital_steered",
-            f"--policy.base_policy_path={self.base_checkpoint(variant)}",
+            *policy,
             f"--policy.mode={mode}",
             f"--policy.lookahead_horizon={horizon}",
             f"--policy.num_candidates={self.cfg.num_candidates}",
-            f"--policy.phase_plan_path={REPO_ROOT / 'configs' / 'phase_plans' / (self.task + '.yaml')}",
             f"--policy.trace_path={out}.trace.jsonl",
             f"--policy.device={self.cfg.device}",
             "--policy.push_to_hub=false",
@@ -403,12 +457,6 @@ class TaskRun:
             f"--output_dir={out}",
             *self.cfg.eval_args,
         ]
-        if mode != "base":
-            cmd += [
-                f"--policy.world_model_path={self.world_model()}",
-                f"--policy.visual_verifier_path={self.verifier('visual')}",
-                f"--policy.tactile_verifier_path={self.verifier('tactile')}",
-            ]
         return cmd
 
 

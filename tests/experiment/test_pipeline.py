@@ -76,3 +76,13 @@ def test_report_aggregates_episode_logs_and_traces(tmp_path):
     assert data["tasks"]["wipe"]["success"]["vital"]["overall"] == 50.0
     assert (tmp_path / "results" / "experiment.md").read_text().count("| wipe | vital |") == 2
     assert (tmp_path / "results" / "success.png").stat().st_size > 0
+
+
+def test_eval_command_of_a_shipped_bundle(tmp_path):
+    cfg = ExperimentConfig(root=str(tmp_path), tasks=["wipe"], use_bundle=True, bundle_dir=str(tmp_path / "b"))
+    tr = TaskRun(cfg, "wipe")
+    cmd = tr.eval_command("vital", "orange", tmp_path / "out")
+    assert f"--policy.path={tmp_path / 'b' / 'wipe'}" in cmd and "--policy.mode=vital" in cmd
+    assert not any(a.startswith(("--policy.type", "--policy.base_policy_path")) for a in cmd)
+    with pytest.raises(FileNotFoundError, match="use_bundle: no steered-policy bundle"):
+        tr.stage_eval()

@@ -123,19 +123,56 @@ def test_lerobot_eval_vital_steered_and_saved_policy(components, tmp_path):
     )
     assert len(records[0]["visual_scores"]) == 3 and len(records[0]["edit_rewards"]) == 4
 
-    # Save the steered policy and evaluate it again through --policy.path.
-    from lerobot_vital import VitalSteeredConfig, VitalSteeredPolicy
+    # Bundle everything (float16 storage) and evaluate it again through --policy.path, another mode.
+    from lerobot_vital.experiment.bundle import write_bundle
 
-    cfg = VitalSteeredConfig(
-        base_policy_path=str(base),
-        world_model_path=str(root / "wm"),
-        visual_verifier_path=str(root / "visual"),
-        tactile_verifier_path=str(root / "tactile"),
-        phase_plan_path=str(PLAN),
-        num_candidates=3,
-        device="cpu",
-        push_to_hub=False,
+    bundle = write_bundle(tmp_path / "bundle", num_candidates=3, **_parts(components))
+    trace2 = tmp_path / "trace2.jsonl"
+    info = _eval(
+        [f"--policy.path={bundle}", "--policy.mode=visual_lookahead", f"--policy.trace_path={trace2}"],
+        tmp_path / "eval_saved",
     )
-    VitalSteeredPolicy(cfg).save_pretrained(tmp_path / "saved")
-    info = _eval([f"--policy.path={tmp_path / 'saved'}"], tmp_path / "eval_saved")
     assert info["overall"]["n_episodes"] == 1
+    records = [json.loads(line) for line in trace2.read_text().splitlines()]
+    assert records[0]["mode"] == "visual_lookahead" and len(records[0]["visual_scores"]) == 3
+
+
+def _parts(components) -> dict:
+    root, base = components
+    return dict(
+        base_policy_path=base,
+        world_model_path=root / "wm",
+        visual_verifier_path=root / "visual",
+        tactile_verifier_path=root / "tactile",
+        phase_plan_path=PLAN,
+    )
+
+
+def test_bundle_stores_float16_and_loads_the_same_policy(components, tmp_path):
+    from safetensors.torch import load_file
+
+    from lerobot_vital import VitalSteeredPolicy
+    from lerobot_vital.experiment.bundle import write_bundle
+
+    bundle = write_bundle(tmp_path / "bundle", num_candidates=2, **_parts(components))
+    files = sorted(bundle.rglob("*.safetensors"))
+    assert len(files) >= 4  # base, world model, two verifiers
+    for f in files:
+        assert all(t.dtype == torch.float16 for t in load_file(f).values() if t.is_floating_point()), f
+    loaded = VitalSteeredPolicy.from_pretrained(bundle)
+    assert loaded.config.mode == "vital" and loaded.config.num_candidates == 2
+    assert Path(loaded.config.phase_plan_path).read_text() == PLAN.read_text()
+    # The modules stay float32; their values are the float16-rounded originals.
+    from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
+
+    original = DiffusionPolicy.from_pretrained(components[1]).state_dict()
+    for key, value in loaded.base.state_dict().items():
+        assert value.dtype == original[key].dtype
+        if value.is_floating_point():
+            assert torch.equal(value, original[key].half().float()), key
+    # Rewriting replaces the bundle whole; a missing part is refused by name and leaves it intact.
+    write_bundle(bundle, dtype="float32", num_candidates=2, **_parts(components))
+    assert all(t.dtype == torch.float32 for t in load_file(files[0]).values() if t.is_floating_point())
+    with pytest.raises(FileNotFoundError, match="world_model_path"):
+        write_bundle(bundle, **{**_parts(components), "world_model_path": tmp_path / "nowhere"})
+    assert (bundle / "config.json").is_file()

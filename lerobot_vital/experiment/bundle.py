@@ -1,0 +1,102 @@
+"""One self-contained steered-policy directory per task: base policy, processors, world model, verifiers, plan.
+
+The experiment's ``bundle`` stage writes it from the trained models; ``lerobot-eval --policy.path=<bundle>``
+(or ``VitalSteeredPolicy.from_pretrained``) loads it, and any method is one ``--policy.mode`` override away.
+Weights can be stored in float16 to halve the download; they are cast back to the modules' float32
+parameters on loading, so only the storage changes.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+import torch
+from safetensors import safe_open
+from safetensors.torch import load_file, save_file
+
+DTYPES = {"float32": torch.float32, "float16": torch.float16, "bfloat16": torch.bfloat16}
+
+
+def cast_safetensors(directory: str | Path, dtype: str) -> int:
+    """Rewrite every ``*.safetensors`` file under ``directory`` with floating tensors in ``dtype``.
+
+    Integer and boolean tensors (step counters, masks) are left as they are, and each file's metadata is
+    kept. Returns the number of tensors cast.
+    """
+    if dtype not in DTYPES:
+        raise ValueError(f"dtype: expected one of {list(DTYPES)}, got {dtype!r}")
+    target, cast = DTYPES[dtype], 0
+    for path in sorted(Path(directory).rglob("*.safetensors")):
+        with safe_open(str(path), framework="pt") as f:
+            metadata = f.metadata()
+        tensors = load_file(str(path))
+        for key, value in tensors.items():
+            if value.is_floating_point() and value.dtype != target:
+                tensors[key] = value.to(target).contiguous()
+                cast += 1
+        tmp = path.with_suffix(".tmp")
+        save_file(tensors, str(tmp), metadata=metadata)
+        os.replace(tmp, path)
+    return cast
+
+
+def write_bundle(
+    output_dir: str | Path,
+    *,
+    base_policy_path: str | Path,
+    world_model_path: str | Path,
+    visual_verifier_path: str | Path,
+    tactile_verifier_path: str | Path,
+    phase_plan_path: str | Path,
+    dtype: str = "float16",
+    device: str = "cpu",
+    **config_overrides,
+) -> Path:
+    """Load the trained parts into a ``VitalSteeredPolicy`` (mode ``vital``) and save it to ``output_dir``.
+
+    The directory is written beside its destination and renamed into place, so an interrupted call never
+    leaves a half-written bundle and an existing one is only replaced by a complete one.
+    """
+    from lerobot_vital.policies.vital_steered import VitalSteeredConfig, VitalSteeredPolicy
+
+    for name, path in (
+        ("base_policy_path", base_policy_path),
+        ("world_model_path", world_model_path),
+        ("visual_verifier_path", visual_verifier_path),
+        ("tactile_verifier_path", tactile_verifier_path),
+        ("phase_plan_path", phase_plan_path),
+    ):
+        if not Path(path).exists():
+            raise FileNotFoundError(f"{name}: {path} does not exist")
+    config = VitalSteeredConfig(
+        base_policy_path=str(base_policy_path),
+        world_model_path=str(world_model_path),
+        visual_verifier_path=str(visual_verifier_path),
+        tactile_verifier_path=str(tactile_verifier_path),
+        phase_plan_path=str(phase_plan_path),
+        mode="vital",
+        device=device,
+        push_to_hub=False,
+        **config_overrides,
+    )
+    policy = VitalSteeredPolicy(config)
+    output_dir = Path(output_dir)
+    tmp = output_dir.with_name(output_dir.name + ".partial")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    policy.save_pretrained(tmp)
+    if dtype != "float32":
+        cast_safetensors(tmp, dtype)
+    if output_dir.exists():
+        old = output_dir.with_name(output_dir.name + ".old")
+        if old.exists():
+            shutil.rmtree(old)
+        os.replace(output_dir, old)
+        os.replace(tmp, output_dir)
+        shutil.rmtree(old)
+    else:
+        output_dir.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(tmp, output_dir)
+    return output_dir
