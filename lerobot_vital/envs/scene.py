@@ -9,7 +9,9 @@ and pitch are not simulated), two position-actuated fingers coupled by a joint e
 gel pad on the right fingertip. The body origin of `ee` is the tool centre point between the pad centres.
 Physics follows the measured settings in the project's simulation notes: 2 ms implicit-fast steps,
 elliptic cones with impratio 10, stiff contact (solref 0.01 1, solimp 0.95 0.99 0.001). Rendering is kept
-cheap for the CPU rasteriser: no shadows, no multisampling, headlight only, one texture (the board's).
+cheap for the CPU rasteriser: no shadows, no multisampling, headlight only, one texture (the board's), and
+curved primitives tessellated coarsely (10 slices, 5 stacks: at 64-96 px the outlines move by under a
+pixel, and the cup-and-dropper scene renders about 1.5x faster).
 """
 
 from __future__ import annotations
@@ -123,7 +125,7 @@ def _wrap(body: str, assets: str, image_size: int) -> str:
     return f"""<mujoco model="vital_sim">
   <option timestep="{TIMESTEP}" integrator="implicitfast" cone="elliptic" impratio="10"/>
   <visual>
-    <quality shadowsize="0" offsamples="0"/>
+    <quality shadowsize="0" offsamples="0" numslices="10" numstacks="5"/>
     <global offwidth="{3 * offscreen}" offheight="{offscreen}"/>
     <headlight ambient="0.4 0.4 0.4" diffuse="0.65 0.65 0.65" specular="0.05 0.05 0.05"/>
   </visual>

@@ -75,7 +75,8 @@ class ExperimentConfig:
         image_size: side of every camera and tactile image.
         num_demos: expert demonstrations per task (half per goal).
         rollouts_per_checkpoint / rollout_checkpoints: world-model data from intermediate base checkpoints
-            (the paper uses about 250 rollouts).
+            (the paper uses about 250 rollouts); 0 trains the world model and verifiers on the
+            demonstrations alone.
         base_steps / base_batch_size / base_save_freq: lerobot-train schedule of the base policy.
         world_model_config / world_model_ablations: world-model YAML configs (joint, then ablations).
         trials_per_goal: evaluation episodes per goal and method (paper: 10).
@@ -176,7 +177,9 @@ class TaskRun:
         self.cfg, self.task = cfg, task
         self.dir = Path(cfg.root) / task
         self.demos = self.dir / "demos"
-        self.wm_data = self.dir / "wm_data"
+        self.with_rollouts = cfg.rollout_checkpoints > 0 and cfg.rollouts_per_checkpoint > 0
+        self.wm_data = self.dir / "wm_data" if self.with_rollouts else self.demos
+        self.wm_repo = self.repo("wm_data" if self.with_rollouts else "demos")
         self.logs = self.dir / "logs"
 
     # --- helpers ----------------------------------------------------------------------------------
@@ -284,6 +287,8 @@ class TaskRun:
         return [self.dir / "rollouts" / f"step_{c.name}" for c in self.checkpoints()]
 
     def stage_rollouts(self) -> None:
+        if not self.with_rollouts:
+            return
         for i, (ckpt, root) in enumerate(zip(self.checkpoints(), self.rollout_roots(), strict=True)):
             self.record(
                 root,
@@ -294,6 +299,9 @@ class TaskRun:
 
     def stage_wm_data(self) -> None:
         from lerobot_vital.experiment.datasets import merge_datasets
+
+        if not self.with_rollouts:
+            return
 
         sources = [self.demos, *self.rollout_roots()]
         total = sum(json.loads((s / "meta" / "info.json").read_text())["total_episodes"] for s in sources)
@@ -309,7 +317,7 @@ class TaskRun:
                 _bin("lerobot-vital-train-world-model"),
                 f"--config_path={config}",
                 f"--dataset_root={self.wm_data}",
-                f"--repo_id={self.repo('wm_data')}",
+                f"--repo_id={self.wm_repo}",
                 f"--output_dir={self.dir / 'world_model' / name}",
                 f"--cache.cache_dir={self.cache_dir(name)}",
                 f"--push_to_hub={str(self.cfg.push_to_hub).lower()}",
@@ -335,7 +343,7 @@ class TaskRun:
             [
                 _bin("lerobot-vital-train-verifiers"),
                 f"--dataset_root={self.wm_data}",
-                f"--repo_id={self.repo('wm_data')}",
+                f"--repo_id={self.wm_repo}",
                 f"--world_model={self.world_model()}",
                 f"--output_dir={self.dir / 'verifiers'}",
                 f"--device={self.cfg.device}",
@@ -355,7 +363,7 @@ class TaskRun:
                     _bin("lerobot-vital-eval-world-model"),
                     f"--model_path={self.world_model(name)}",
                     f"--dataset_root={self.wm_data}",
-                    f"--repo_id={self.repo('wm_data')}",
+                    f"--repo_id={self.wm_repo}",
                     f"--output_dir={out}",
                     f"--cache.cache_dir={self.cache_dir(name)}",
                 ],
@@ -370,7 +378,7 @@ class TaskRun:
                     f"--tactile={self.verifier('tactile')}",
                     f"--world_model={self.world_model()}",
                     f"--dataset_root={self.wm_data}",
-                    f"--repo_id={self.repo('wm_data')}",
+                    f"--repo_id={self.wm_repo}",
                     f"--output_dir={out}",
                     f"--phase_plans=[{self.phase_plan()}]",
                 ],

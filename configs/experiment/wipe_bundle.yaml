@@ -1,0 +1,24 @@
+# The models shipped in checkpoints/vital_sim/wipe, which the README's main job evaluates: wiping only,
+# 50 demonstrations, the world model and verifiers on the demonstrations alone (no policy rollouts),
+# schedules sized for a 2-core CPU. Regenerate them with
+#   lerobot-vital-experiment --config_path=configs/experiment/wipe_bundle.yaml
+# and evaluate the trained models (not the bundle) with --stages='[eval,report]'.
+root: outputs/vital_sim_wipe
+tasks: [wipe]
+stages: [demos, base, world_model, ablations, verifiers, eval_models, bundle]
+methods: [base, visual_lookahead_16, tactile_guidance, naive_fusion, vital]
+image_size: 64
+num_demos: 50
+rollout_checkpoints: 0
+base_steps: 3000
+base_batch_size: 32
+base_save_freq: 250
+world_model_config: configs/world_model/sim.yaml
+world_model_ablations: [configs/world_model/sim_tactile_only.yaml]
+world_model_args: [--num_val_episodes=10, --autoencoder.steps=300, --dynamics.steps=600]
+verifier_args: [--num_val_episodes=10]
+trials_per_goal: 10
+num_candidates: 10
+num_threads: 1
+bundle_dir: checkpoints/vital_sim
+results_dir: benchmarks/results/wipe
