@@ -30,7 +30,7 @@ from lerobot_vital.verifiers.evaluation import (
     plot_reward_traces,
     score_episode,
 )
-from lerobot_vital.verifiers.task_texts import DEFAULT_PHASE_PLANS, plan_for, task_family
+from lerobot_vital.verifiers.task_texts import DEFAULT_PHASE_PLANS, plan_for, rival_texts, task_family
 
 logger = logging.getLogger(__name__)
 
@@ -59,6 +59,10 @@ class EvalVerifiersConfig:
     #: episode labels compared with the visual / tactile rankings (meta/vital_episode_labels.jsonl keys).
     visual_label: str = "visual_success"
     tactile_label: str = "contact_success"
+    #: also score every episode under each rival goal's instruction, as a visual failure (an episode that
+    #: wiped the black marks fails "wipe the orange marks"), so the visual verifier has pairs that differ in
+    #: outcome even when every held-out episode reaches its own goal (demonstrations).
+    rival_goals: bool = True
     #: at most this many pairs per task and modality, drawn with ``seed`` (0 = all pairs).
     max_pairs: int = 0
     #: phase-plan YAML files (``plans:`` lists); empty = the paper's plans built in.
@@ -82,6 +86,25 @@ def _episodes_to_eval(cfg: EvalVerifiersConfig, all_eps: list[int]) -> list[int]
             if val:
                 return sorted(int(v) for v in val)
     return held_out_episodes(cfg.world_model, all_eps, cfg.num_val_episodes, cfg.seed, cfg.dataset_root)
+
+
+def rival_episodes(episodes: list, label_key: str) -> list:
+    """Each episode that reached its own goal again under every rival goal's instruction, as a visual failure.
+
+    The goals of a task exclude each other, so an episode that reached its goal did not reach a rival one
+    (one that failed its own goal may have reached a rival, so it is not used). The copies share the frames
+    (nothing is copied) and get negative indices, ``-1 - position``.
+    """
+    from dataclasses import replace
+
+    out = []
+    for ep in episodes:
+        if not ep.labels.get(label_key):
+            continue
+        for rival in rival_texts(ep.task):
+            labels = {**ep.labels, label_key: False, "rival_of": ep.index, "task": rival}
+            out.append(replace(ep, index=-1 - len(out), task=rival, labels=labels))
+    return out
 
 
 def _load_plans(files: list[str]) -> dict:
@@ -150,6 +173,22 @@ def run(cfg: EvalVerifiersConfig, world_model: LatentWorldModel | None = None) -
     if tactile is not None:
         label_keys["tactile"] = cfg.tactile_label
     results = evaluate_preferences(traces, episodes, label_keys, cfg.max_pairs, cfg.seed)
+    if cfg.rival_goals and visual is not None:
+        rivals = rival_episodes(episodes, cfg.visual_label)
+        for ep in tqdm(rivals, desc="scoring under rival goals"):
+            for source in cfg.sources:
+                traces[source].append(
+                    score_episode(ep, visual, None, world_model, source, cfg.image_key, plans, cfg.batch_size)
+                )
+        visual_results = evaluate_preferences(
+            traces,
+            episodes + rivals,
+            {"visual": cfg.visual_label},
+            cfg.max_pairs,
+            cfg.seed,
+        )
+        for family, res in visual_results.items():
+            results.setdefault(family, {})["visual"] = res["visual"]
     names = {}
     if visual is not None:
         names["visual"] = (

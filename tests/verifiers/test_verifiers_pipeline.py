@@ -105,7 +105,8 @@ def test_train_and_eval_end_to_end(toy_dataset_root, tiny_text_encoder_dir, tmp_
     for modality in ("visual", "tactile"):
         for source in ("gt", "pred"):
             r = wipe[modality][source]
-            assert r["pairs"] == 16
+            # visual: 4 successes x (4 failures + the 4 successes again under the rival goal's instruction)
+            assert r["pairs"] == (32 if modality == "visual" else 16)
             assert r["accuracy"] >= 0.75, (modality, source, r["scores"], r["labels"])
     saved = json.loads((tmp_path / "eval" / "preference_accuracy.json").read_text())
     assert saved["episodes"] == list(range(8))
@@ -143,3 +144,17 @@ def test_stratified_split_holds_out_every_outcome():
     assert {strata[i] for i in val} == {("wipe", True), ("wipe", False)}
     assert split_episodes(list(range(20)), 0.2, seed=3, strata=strata) == (train, val)  # deterministic
     assert len(split_episodes(list(range(20)), 0.25, seed=0)[1]) == 5
+
+
+def test_rival_goal_copies_are_visual_failures_of_successful_episodes():
+    from lerobot_vital.verifiers.data import Episode
+
+    def ep(i, task, ok):
+        return Episode(i, task, {}, torch.zeros(2, 8), torch.zeros(2, 7), labels={"visual_success": ok})
+
+    eps = [ep(0, "wipe the orange marks", True), ep(1, "wipe the black marks", False), ep(2, "cook", True)]
+    rivals = eval_verifiers.rival_episodes(eps, "visual_success")
+    assert [(r.task, r.index, r.labels["rival_of"], r.labels["visual_success"]) for r in rivals] == [
+        ("wipe the black marks", -1, 0, False)
+    ]
+    assert rivals[0].state is eps[0].state  # frames are shared, not copied
