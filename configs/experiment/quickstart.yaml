@@ -9,5 +9,6 @@ use_bundle: true
 bundle_dir: checkpoints/vital_sim
 image_size: 64
 trials_per_goal: 10
+eval_jobs: 2
 num_candidates: 10
 results_dir: outputs/quickstart/results

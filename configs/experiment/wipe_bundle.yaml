@@ -18,6 +18,7 @@ world_model_ablations: [configs/world_model/sim_tactile_only.yaml]
 world_model_args: [--num_val_episodes=10, --autoencoder.steps=300, --dynamics.steps=600]
 verifier_args: [--num_val_episodes=10]
 trials_per_goal: 10
+eval_jobs: 2
 num_candidates: 10
 num_threads: 1
 bundle_dir: checkpoints/vital_sim

@@ -80,6 +80,8 @@ class ExperimentConfig:
         base_steps / base_batch_size / base_save_freq: lerobot-train schedule of the base policy.
         world_model_config / world_model_ablations: world-model YAML configs (joint, then ablations).
         trials_per_goal: evaluation episodes per goal and method (paper: 10).
+        eval_jobs: lerobot-eval processes run at once (one per method and goal); on a CPU machine one per
+            core is faster than one process using every core.
         eval_seed: first lerobot-eval seed; the same seeds for every method.
         num_candidates: N of the steered methods.
         device: torch device for training and evaluation.
@@ -115,6 +117,7 @@ class ExperimentConfig:
         ]
     )
     trials_per_goal: int = 10
+    eval_jobs: int = 1
     eval_seed: int = 100000
     num_candidates: int = 10
     device: str = "cpu"
@@ -175,7 +178,7 @@ class TaskRun:
 
     def __init__(self, cfg: ExperimentConfig, task: str) -> None:
         self.cfg, self.task = cfg, task
-        self.dir = Path(cfg.root) / task
+        self.dir = Path(cfg.root).resolve() / task  # stage commands run in the repository root
         self.demos = self.dir / "demos"
         self.with_rollouts = cfg.rollout_checkpoints > 0 and cfg.rollouts_per_checkpoint > 0
         self.wm_data = self.dir / "wm_data" if self.with_rollouts else self.demos
@@ -206,7 +209,7 @@ class TaskRun:
         return REPO_ROOT / "configs" / "phase_plans" / f"{self.task}.yaml"
 
     def bundle(self) -> Path:
-        return Path(self.cfg.bundle_dir) / self.task if self.cfg.bundle_dir else self.dir / "bundle"
+        return Path(self.cfg.bundle_dir).resolve() / self.task if self.cfg.bundle_dir else self.dir / "bundle"
 
     @staticmethod
     def dataset_done(root: Path, episodes: int) -> bool:
@@ -407,6 +410,7 @@ class TaskRun:
         return self.dir / "eval" / method / goal
 
     def stage_eval(self) -> None:
+        jobs: list[tuple[list[str], str]] = []
         for method in self.cfg.methods:
             mode, horizon, variant = METHODS[method]
             if self.cfg.use_bundle:
@@ -427,7 +431,26 @@ class TaskRun:
                 if out.exists():
                     shutil.rmtree(out)  # an interrupted evaluation: redo it whole
                 out.parent.mkdir(parents=True, exist_ok=True)
-                self.run(self.eval_command(method, goal, out), f"eval_{method}_{goal}.log")
+                jobs.append((self.eval_command(method, goal, out), f"eval_{method}_{goal}.log"))
+        self.run_parallel(jobs, self.cfg.eval_jobs)
+
+    def run_parallel(self, jobs: list[tuple[list[str], str]], workers: int) -> None:
+        """Run independent stage commands, ``workers`` at a time; every job runs even if one fails.
+
+        With more than one worker and ``num_threads`` unset, each job gets an equal share of the cores.
+        """
+        if workers <= 1 or len(jobs) <= 1:
+            for cmd, log in jobs:
+                self.run(cmd, log)
+            return
+        from concurrent.futures import ThreadPoolExecutor
+
+        threads = self.cfg.num_threads or max(1, (os.cpu_count() or 1) // workers)
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            futures = [pool.submit(run, cmd, self.logs / log, num_threads=threads) for cmd, log in jobs]
+        errors = [f.exception() for f in futures if f.exception() is not None]
+        if errors:
+            raise errors[0]
 
     def eval_command(self, method: str, goal: str, out: Path) -> list[str]:
         mode, horizon, variant = METHODS[method]

@@ -86,3 +86,16 @@ def test_eval_command_of_a_shipped_bundle(tmp_path):
     assert not any(a.startswith(("--policy.type", "--policy.base_policy_path")) for a in cmd)
     with pytest.raises(FileNotFoundError, match="use_bundle: no steered-policy bundle"):
         tr.stage_eval()
+
+
+def test_parallel_stage_commands_all_run_and_the_first_failure_is_raised(tmp_path):
+    import sys
+
+    tr = TaskRun(ExperimentConfig(root=str(tmp_path), tasks=["wipe"]), "wipe")
+    code = "import os, sys, pathlib; pathlib.Path(sys.argv[1]).write_text(os.environ['OMP_NUM_THREADS'])"
+    jobs = [([sys.executable, "-c", code, str(tmp_path / f"job{i}")], f"job{i}.log") for i in range(3)]
+    jobs.insert(1, ([sys.executable, "-c", "raise SystemExit(3)"], "bad.log"))
+    with pytest.raises(RuntimeError, match="stage command failed \\(3\\)"):
+        tr.run_parallel(jobs, workers=2)
+    assert all((tmp_path / f"job{i}").read_text().isdigit() for i in range(3))
+    assert (tmp_path / "wipe" / "logs" / "bad.log").is_file()
