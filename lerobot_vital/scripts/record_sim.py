@@ -37,6 +37,7 @@ from lerobot_vital.envs.tasks import DEFAULT_EPISODE_LENGTH, GOALS, TASKS
 
 LABELS_FILE = "meta/vital_episode_labels.jsonl"
 CAMERAS = ("front", "wrist", "gelsight")
+logger = logging.getLogger(__name__)
 FPS = 25
 PNG_COMPRESS_LEVEL = 6  # what LeRobotDataset.add_frame uses for `image` features
 POSITION_FEATURES = ("index", "episode_index", "task_index")  # set when the episode is appended
@@ -65,6 +66,8 @@ class RecordSimConfig:
         policy_path: record rollouts of this pretrained LeRobot policy instead of the scripted expert.
         policy_device: torch device for `policy_path` rollouts.
         stop_on_success: end episodes when `is_success` is reached (the env terminates there).
+        commit_every: close the data and metadata files every this many episodes (image storage), so a
+            run killed without warning loses at most the episodes since; resuming drops the rest.
     """
 
     task: str = "wipe"
@@ -83,6 +86,7 @@ class RecordSimConfig:
     policy_path: str | None = None
     policy_device: str = "cpu"
     stop_on_success: bool = True
+    commit_every: int = 10
 
     def __post_init__(self):
         if self.task not in TASKS:
@@ -356,6 +360,7 @@ def _open_dataset(cfg: RecordSimConfig):
             raise FileExistsError(
                 f"root={str(root)!r} already holds a dataset; pass --resume=true to extend it"
             )
+        recover_interrupted_dataset(root)
         dataset = LeRobotDataset.resume(cfg.repo_id, root=root)
         expected = dataset_features(cfg.image_size, cfg.use_videos)
         missing = [k for k in expected if k not in dataset.meta.features]
@@ -375,6 +380,100 @@ def _open_dataset(cfg: RecordSimConfig):
         use_videos=cfg.use_videos,
     )
     return dataset, 0
+
+
+def _readable_parquet(path: Path) -> bool:
+    import pyarrow.parquet as pq
+
+    try:
+        pq.read_metadata(path)
+        return True
+    except Exception:  # no footer (the writer never closed it), truncated, empty
+        return False
+
+
+def recover_interrupted_dataset(root: str | Path) -> int | None:
+    """Bring a dataset whose recording was killed without finalising back to its last committed episode.
+
+    Parquet files without a footer are moved (not deleted) to ``<root>/interrupted/``, together with
+    readable files that hold only episodes past the committed ones; ``info.json`` and ``stats.json`` are
+    rewritten from the committed episodes' metadata. Returns the number of episodes kept, or None when the
+    dataset was consistent and nothing changed.
+    """
+    import shutil
+
+    import numpy as np
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+    from lerobot.datasets.compute_stats import aggregate_stats
+    from lerobot.datasets.io_utils import load_info, write_info, write_stats
+    from lerobot.utils.utils import unflatten_dict
+
+    root = Path(root)
+    info = load_info(root)
+    meta_files = sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
+    data_files = sorted((root / "data").glob("chunk-*/file-*.parquet"))
+    broken = [f for f in meta_files + data_files if not _readable_parquet(f)]
+    tables = [pq.read_table(f) for f in meta_files if f not in broken]
+    episodes = pa.concat_tables(tables).to_pylist() if tables else []
+    episodes.sort(key=lambda e: e["episode_index"])
+    data_ok = {f.relative_to(root) for f in data_files if f not in broken}
+    kept = []
+    for e in episodes:  # the longest prefix of episodes with metadata and a readable data file
+        data = Path(info.data_path.format(chunk_index=e["data/chunk_index"], file_index=e["data/file_index"]))
+        if e["episode_index"] != len(kept) or data not in data_ok:
+            break
+        kept.append(e)
+    if not broken and len(kept) == info.total_episodes == len(episodes):
+        return None
+    used = {
+        Path(info.data_path.format(chunk_index=e["data/chunk_index"], file_index=e["data/file_index"]))
+        for e in kept
+    }
+    keep_meta = {(e["meta/episodes/chunk_index"], e["meta/episodes/file_index"]) for e in kept}
+    stale = set(broken)
+    stale |= {root / f for f in data_ok if f not in used}
+    for f in meta_files:
+        if f not in broken and (int(f.parent.name[6:]), int(f.stem[5:])) not in keep_meta:
+            stale.add(f)
+    if any(e not in kept for e in episodes):
+        # a readable metadata file mixing kept and dropped episodes: rewrite it with the kept rows only
+        for f in meta_files:
+            if f in stale or f in broken:
+                continue
+            table = pq.read_table(f)
+            mask = np.asarray(table.column("episode_index")) < len(kept)
+            if not mask.all():
+                shutil.copy2(f, _interrupted_path(root, f, suffix=".full"))
+                pq.write_table(table.filter(pa.array(mask)), f)
+    for f in sorted(stale):
+        target = _interrupted_path(root, f)
+        shutil.move(str(f), str(target))
+    info.total_episodes = len(kept)
+    info.total_frames = int(kept[-1]["dataset_to_index"]) if kept else 0
+    info.splits = {"train": f"0:{len(kept)}"}
+    write_info(info, root)
+    per_episode = []
+    for e in kept:
+        stats = unflatten_dict({k[len("stats/") :]: v for k, v in e.items() if k.startswith("stats/")})
+        per_episode.append({ft: {k: np.asarray(v) for k, v in st.items()} for ft, st in stats.items()})
+    if per_episode:
+        write_stats(aggregate_stats(per_episode), root)
+    logger.warning(
+        "%s: recording was interrupted; kept %d committed episodes, moved %d files to %s",
+        root,
+        len(kept),
+        len(stale),
+        root / "interrupted",
+    )
+    return len(kept)
+
+
+def _interrupted_path(root: Path, f: Path, suffix: str = "") -> Path:
+    target = root / "interrupted" / f.relative_to(root)
+    target = target.with_name(target.name + suffix)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    return target
 
 
 def _sync_labels(path: Path, num_done: int) -> None:
@@ -430,7 +529,7 @@ class EpisodeAppender:
                     last["data/chunk_index"], last["data/file_index"], meta.chunks_size
                 )
             self._chunk_file, self._file_start_frame = (chunk, file), first_frame
-        else:
+        elif self._writer is not None:  # (after a commit the next file is not open yet)
             path = self._data_path(*self._chunk_file)
             size_mb = get_file_size_in_mb(path)
             frames_in_file = first_frame - self._file_start_frame
@@ -463,6 +562,30 @@ class EpisodeAppender:
         if self._writer is not None:
             self._writer.close()
             self._writer = None
+
+    def commit(self) -> None:
+        """Make every episode appended so far durable, so a killed run (SIGKILL, power loss) keeps them.
+
+        A parquet file is readable only once its footer is written, and both the data file and LeRobot's
+        episode-metadata file stay open between episodes; this closes both and moves each writer to a new
+        file, which `recover_interrupted_dataset` relies on.
+        """
+        from lerobot.datasets.utils import update_chunk_file_indices
+
+        meta = self.meta
+        if self._writer is not None:
+            self.close()
+            self._chunk_file = update_chunk_file_indices(*self._chunk_file, meta.chunks_size)
+            self._file_start_frame = meta.total_frames
+        if getattr(meta, "_pq_writer", None) is not None or meta._metadata_buffer:
+            meta._close_writer()
+            latest = meta.latest_episode
+            chunk, file = update_chunk_file_indices(
+                latest["meta/episodes/chunk_index"][0],
+                latest["meta/episodes/file_index"][0],
+                meta.chunks_size,
+            )
+            latest["meta/episodes/chunk_index"], latest["meta/episodes/file_index"] = [chunk], [file]
 
 
 def write_episode(dataset, episode: dict) -> None:
@@ -523,6 +646,12 @@ def record(cfg: RecordSimConfig) -> Path:
         labels_path.parent.mkdir(parents=True, exist_ok=True)
         with labels_path.open("a") as f:
             f.write(json.dumps(episode["labels"]) + "\n")
+        if (
+            "encoded" in episode
+            and cfg.commit_every > 0
+            and dataset.meta.total_episodes % cfg.commit_every == 0
+        ):
+            appender.commit()
         progress.update(1)
         progress.set_postfix(success=episode["labels"]["is_success"], quality=episode["labels"]["quality"])
 

@@ -217,3 +217,69 @@ def test_record_policy_rollouts(tmp_path, tiny_policy_dir):
     for label in labels:
         assert label["source"] == "policy" and label["quality"] == "policy"
         assert label["policy_path"] == str(tiny_policy_dir) and label["length"] == 16
+
+
+def test_killed_recording_keeps_committed_episodes_and_resumes(tmp_path):
+    """SIGKILL mid-run: resuming keeps the committed episodes, sets the rest aside, and completes the set."""
+    import signal
+    import time
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    def args(root, n):
+        return [
+            "--task=insertion",
+            "--image_size=32",
+            "--workers=1",
+            f"--root={root}",
+            "--repo_id=local/vital_test",
+            "--episode_length=40",
+            "--commit_every=2",
+            f"--num_episodes={n}",
+        ]
+
+    root, fresh = tmp_path / "ds", tmp_path / "fresh"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "lerobot_vital.scripts.record_sim", *args(root, 40)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env={**os.environ, "MUJOCO_GL": "egl"},
+    )
+    labels = root / LABELS_FILE
+    deadline = time.time() + 300
+    while time.time() < deadline and proc.poll() is None:
+        if labels.is_file() and len(labels.read_text().splitlines()) >= 5:
+            break
+        time.sleep(0.05)
+    assert proc.poll() is None, "the recording ended before it could be killed"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    recorded = len(labels.read_text().splitlines())
+
+    kept = record_sim.recover_interrupted_dataset(root)
+    assert kept is not None and 4 <= kept <= recorded and kept % 2 == 0  # commits every 2 episodes
+    assert (root / "interrupted").is_dir()
+    assert LeRobotDataset("local/vital_test", root=root).num_episodes == kept
+    assert record_sim.recover_interrupted_dataset(root) is None  # consistent now
+
+    main(args(root, 7))
+    main(args(fresh, 7))
+    dataset = LeRobotDataset("local/vital_test", root=root)
+    assert (
+        dataset.num_episodes == 7
+        and len(dataset) == LeRobotDataset("local/vital_test", root=fresh).num_frames
+    )
+    rows = [
+        pa.concat_tables(pq.read_table(p) for p in sorted((r / "data").rglob("*.parquet")))
+        .replace_schema_metadata(None)
+        .sort_by("index")
+        for r in (root, fresh)
+    ]
+    assert rows[0].equals(rows[1])
+    assert (root / LABELS_FILE).read_text() == (fresh / LABELS_FILE).read_text()
+    got, want = (json.loads((r / "meta/stats.json").read_text()) for r in (root, fresh))
+    for key in want:
+        for stat in want[key]:
+            np.testing.assert_allclose(np.asarray(got[key][stat]), np.asarray(want[key][stat]), rtol=1e-5)
