@@ -19,16 +19,19 @@ from safetensors.torch import load_file, save_file
 DTYPES = {"float32": torch.float32, "float16": torch.float16, "bfloat16": torch.bfloat16}
 
 
-def cast_safetensors(directory: str | Path, dtype: str) -> int:
-    """Rewrite every ``*.safetensors`` file under ``directory`` with floating tensors in ``dtype``.
+WEIGHTS_FILE = "model.safetensors"
 
-    Integer and boolean tensors (step counters, masks) are left as they are, and each file's metadata is
-    kept. Returns the number of tensors cast.
+
+def cast_safetensors(directory: str | Path, dtype: str) -> int:
+    """Rewrite every model weights file (``model.safetensors``) under ``directory`` in ``dtype``.
+
+    Only floating tensors are cast; processor state (normalisation statistics) stays as it is, as do each
+    file's metadata. Returns the number of tensors cast.
     """
     if dtype not in DTYPES:
         raise ValueError(f"dtype: expected one of {list(DTYPES)}, got {dtype!r}")
     target, cast = DTYPES[dtype], 0
-    for path in sorted(Path(directory).rglob("*.safetensors")):
+    for path in sorted(Path(directory).rglob(WEIGHTS_FILE)):
         with safe_open(str(path), framework="pt") as f:
             metadata = f.metadata()
         tensors = load_file(str(path))

@@ -155,10 +155,12 @@ def test_bundle_stores_float16_and_loads_the_same_policy(components, tmp_path):
     from lerobot_vital.experiment.bundle import write_bundle
 
     bundle = write_bundle(tmp_path / "bundle", num_candidates=2, **_parts(components))
-    files = sorted(bundle.rglob("*.safetensors"))
-    assert len(files) >= 4  # base, world model, two verifiers
+    files = sorted(bundle.rglob("model.safetensors"))
+    assert len(files) == 4  # base, world model, two verifiers
     for f in files:
         assert all(t.dtype == torch.float16 for t in load_file(f).values() if t.is_floating_point()), f
+    for f in set(bundle.rglob("*.safetensors")) - set(files):  # processor statistics keep their precision
+        assert all(t.dtype == torch.float32 for t in load_file(f).values() if t.is_floating_point()), f
     loaded = VitalSteeredPolicy.from_pretrained(bundle)
     assert loaded.config.mode == "vital" and loaded.config.num_candidates == 2
     assert Path(loaded.config.phase_plan_path).read_text() == PLAN.read_text()
