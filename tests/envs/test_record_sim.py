@@ -100,22 +100,34 @@ def test_worker_encoding_matches_lerobot_writer(tmp_path):
             assert got[name] == content, name
 
 
-def test_record_reload_and_resume(tmp_path, monkeypatch):
-    """A run that fails mid-way keeps its finished episodes; resuming it gives the uninterrupted dataset."""
+def _small_run_args(root, *extra: str) -> list[str]:
+    """A quick insertion recording: 32 px, one worker, 40-step episodes."""
+    return [
+        "--task=insertion",
+        "--image_size=32",
+        "--workers=1",
+        f"--root={root}",
+        "--repo_id=local/vital_test",
+        "--episode_length=40",
+        *extra,
+    ]
+
+
+def _data_rows(root):
+    """Every data row of a dataset, in index order, without file-level metadata."""
     import pyarrow as pa
     import pyarrow.parquet as pq
+
+    tables = [pq.read_table(p) for p in sorted((root / "data").rglob("*.parquet"))]
+    return pa.concat_tables(tables).replace_schema_metadata(None).sort_by("index")
+
+
+def test_record_reload_and_resume(tmp_path, monkeypatch):
+    """A run that fails mid-way keeps its finished episodes; resuming it gives the uninterrupted dataset."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     def args(root):
-        return [
-            "--task=insertion",
-            "--image_size=32",
-            "--workers=1",
-            f"--root={root}",
-            "--repo_id=local/vital_test",
-            "--quality_mix={good: 0.5, misaligned: 0.5}",
-            "--episode_length=40",
-        ]
+        return _small_run_args(root, "--quality_mix={good: 0.5, misaligned: 0.5}")
 
     root, fresh = tmp_path / "ds", tmp_path / "fresh"
     record_one = record_sim.record_episode
@@ -145,11 +157,7 @@ def test_record_reload_and_resume(tmp_path, monkeypatch):
     assert item["label.contact_state"].dtype.is_floating_point is False
     assert 0.0 <= float(item["label.progress"]) <= 1.0
 
-    rows = [
-        pa.concat_tables(pq.read_table(p) for p in sorted((r / "data").rglob("*.parquet")))
-        for r in (root, fresh)
-    ]
-    assert rows[0].replace_schema_metadata(None).equals(rows[1].replace_schema_metadata(None))
+    assert _data_rows(root).equals(_data_rows(fresh))
     assert (root / "meta/stats.json").read_text() == (fresh / "meta/stats.json").read_text()
     assert (root / LABELS_FILE).read_text() == (fresh / LABELS_FILE).read_text()
 
@@ -224,21 +232,10 @@ def test_killed_recording_keeps_committed_episodes_and_resumes(tmp_path):
     import signal
     import time
 
-    import pyarrow as pa
-    import pyarrow.parquet as pq
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     def args(root, n):
-        return [
-            "--task=insertion",
-            "--image_size=32",
-            "--workers=1",
-            f"--root={root}",
-            "--repo_id=local/vital_test",
-            "--episode_length=40",
-            "--commit_every=2",
-            f"--num_episodes={n}",
-        ]
+        return _small_run_args(root, "--commit_every=2", f"--num_episodes={n}")
 
     root, fresh = tmp_path / "ds", tmp_path / "fresh"
     proc = subprocess.Popen(
@@ -271,13 +268,7 @@ def test_killed_recording_keeps_committed_episodes_and_resumes(tmp_path):
         dataset.num_episodes == 7
         and len(dataset) == LeRobotDataset("local/vital_test", root=fresh).num_frames
     )
-    rows = [
-        pa.concat_tables(pq.read_table(p) for p in sorted((r / "data").rglob("*.parquet")))
-        .replace_schema_metadata(None)
-        .sort_by("index")
-        for r in (root, fresh)
-    ]
-    assert rows[0].equals(rows[1])
+    assert _data_rows(root).equals(_data_rows(fresh))
     assert (root / LABELS_FILE).read_text() == (fresh / LABELS_FILE).read_text()
     got, want = (json.loads((r / "meta/stats.json").read_text()) for r in (root, fresh))
     for key in want:
