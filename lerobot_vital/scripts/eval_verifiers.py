@@ -28,6 +28,7 @@ from lerobot_vital.verifiers.evaluation import (
     evaluate_preferences,
     format_table,
     plot_reward_traces,
+    retarget_visual,
     score_episode,
 )
 from lerobot_vital.verifiers.task_texts import DEFAULT_PHASE_PLANS, plan_for, rival_texts, task_family
@@ -175,11 +176,18 @@ def run(cfg: EvalVerifiersConfig, world_model: LatentWorldModel | None = None) -
     results = evaluate_preferences(traces, episodes, label_keys, cfg.max_pairs, cfg.seed)
     if cfg.rival_goals and visual is not None:
         rivals = rival_episodes(episodes, cfg.visual_label)
+        position = {ep.index: i for i, ep in enumerate(episodes)}
         for ep in tqdm(rivals, desc="scoring under rival goals"):
             for source in cfg.sources:
-                traces[source].append(
-                    score_episode(ep, visual, None, world_model, source, cfg.image_key, plans, cfg.batch_size)
-                )
+                # the rival goals' texts were scored with the episode (no second world-model pass)
+                own = traces[source][position[ep.labels["rival_of"]]]
+                trace = retarget_visual(own, ep.task, plan_for(ep.task, plans))
+                if trace is None:
+                    trace = score_episode(
+                        ep, visual, None, world_model, source, cfg.image_key, plans, cfg.batch_size
+                    )
+                trace.episode = ep.index
+                traces[source].append(trace)
         visual_results = evaluate_preferences(
             traces,
             episodes + rivals,

@@ -149,11 +149,7 @@ def score_episode(
         with torch.no_grad():
             visual_by_text = {t: _score_frames(visual, frames, t, batch_size) for t in visual_texts}
         phase = follow_phases(plan, visual_by_text, n)
-        visual_trace = (
-            torch.stack([visual_by_text[plan["phases"][int(p)]["visual"]][i] for i, p in enumerate(phase)])
-            if n
-            else torch.zeros(0)
-        )
+        visual_trace = _active_trace(plan, visual_by_text, phase, "visual")
 
     tactile_trace, tactile_by_text = None, {}
     if tactile is not None and tactile_latent is not None:
@@ -168,11 +164,7 @@ def score_episode(
                         for s in range(0, n, batch_size)
                     ]
                 )
-        tactile_trace = (
-            torch.stack([tactile_by_text[plan["phases"][int(p)]["tactile"]][i] for i, p in enumerate(phase)])
-            if n
-            else torch.zeros(0)
-        )
+        tactile_trace = _active_trace(plan, tactile_by_text, phase, "tactile")
     return EpisodeTraces(
         episode.index,
         episode.task,
@@ -183,6 +175,29 @@ def score_episode(
         tactile_trace,
         visual_by_text,
         tactile_by_text,
+    )
+
+
+def _active_trace(plan: dict[str, Any], by_text: dict[str, Tensor], phase: Tensor, modality: str) -> Tensor:
+    """Per step, the reward of the active phase's ``modality`` objective."""
+    if not len(phase):
+        return torch.zeros(0)
+    return torch.stack([by_text[plan["phases"][int(p)][modality]][i] for i, p in enumerate(phase)])
+
+
+def retarget_visual(traces: EpisodeTraces, instruction: str, plan: dict[str, Any]) -> EpisodeTraces | None:
+    """The visual trace of the same frames under another instruction's plan, from the texts already scored.
+
+    Returns None when a phase objective of ``plan`` was not scored (or the verifier keeps a context, whose
+    scores depend on the phases followed); the episode must then be scored again.
+    """
+    texts = [p["visual"] for p in plan["phases"]]
+    if not traces.visual_by_text or any(t not in traces.visual_by_text for t in texts):
+        return None
+    phase = follow_phases(plan, traces.visual_by_text, len(traces.times))
+    visual = _active_trace(plan, traces.visual_by_text, phase, "visual")
+    return EpisodeTraces(
+        traces.episode, instruction, traces.source, traces.times, phase, visual, None, traces.visual_by_text
     )
 
 
