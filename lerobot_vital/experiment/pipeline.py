@@ -77,6 +77,9 @@ class ExperimentConfig:
         rollouts_per_checkpoint / rollout_checkpoints: world-model data from intermediate base checkpoints
             (the paper uses about 250 rollouts); 0 trains the world model and verifiers on the
             demonstrations alone.
+        rollout_steps: explicit checkpoint steps to roll out (for example ``[250, 1500, 3000]``) instead
+            of ``rollout_checkpoints`` evenly spaced ones; keeps the rollout data fixed while a longer base
+            schedule adds checkpoints.
         base_steps / base_batch_size / base_save_freq: lerobot-train schedule of the base policy.
         world_model_config / world_model_ablations: world-model YAML configs (joint, then ablations).
         trials_per_goal: evaluation episodes per goal and method (paper: 10).
@@ -106,6 +109,7 @@ class ExperimentConfig:
     num_demos: int = 50
     rollouts_per_checkpoint: int = 50
     rollout_checkpoints: int = 5
+    rollout_steps: list[int] = field(default_factory=list)
     base_steps: int = 30000
     base_batch_size: int = 32
     base_save_freq: int = 250
@@ -245,7 +249,13 @@ class TaskRun:
         log = f"{out.name}.log"
         last = self.base_checkpoint(variant)
         if last.exists():  # resume from the last complete checkpoint
-            cmd = [_bin("lerobot-train"), f"--config_path={last / 'train_config.json'}", "--resume=true"]
+            # --steps overrides the saved schedule, so raising base_steps extends a finished run
+            cmd = [
+                _bin("lerobot-train"),
+                f"--config_path={last / 'train_config.json'}",
+                "--resume=true",
+                f"--steps={self.cfg.base_steps}",
+            ]
         else:
             if out.exists():  # started but never reached a checkpoint: nothing to keep
                 shutil.rmtree(out)
@@ -282,6 +292,15 @@ class TaskRun:
             raise FileNotFoundError(
                 f"no base-policy checkpoints under {ckpt_root}: run the 'base' stage first"
             )
+        if self.cfg.rollout_steps:
+            by_step = {int(p.name): p for p in steps}
+            missing = [s for s in self.cfg.rollout_steps if s not in by_step]
+            if missing:
+                raise FileNotFoundError(
+                    f"rollout_steps {missing} have no checkpoint under {ckpt_root} "
+                    f"(found steps {sorted(by_step)})"
+                )
+            return list(dict.fromkeys(by_step[s] for s in self.cfg.rollout_steps))
         k = min(self.cfg.rollout_checkpoints, len(steps))
         picks = [steps[round(i * (len(steps) - 1) / max(k - 1, 1))] for i in range(k)]
         return list(dict.fromkeys(picks))

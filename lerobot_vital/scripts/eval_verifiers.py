@@ -31,7 +31,7 @@ from lerobot_vital.verifiers.evaluation import (
     retarget_visual,
     score_episode,
 )
-from lerobot_vital.verifiers.task_texts import DEFAULT_PHASE_PLANS, plan_for, rival_texts, task_family
+from lerobot_vital.verifiers.task_texts import DEFAULT_PHASE_PLANS, plan_for, rival_instructions, task_family
 
 logger = logging.getLogger(__name__)
 
@@ -89,7 +89,7 @@ def _episodes_to_eval(cfg: EvalVerifiersConfig, all_eps: list[int]) -> list[int]
     return held_out_episodes(cfg.world_model, all_eps, cfg.num_val_episodes, cfg.seed, cfg.dataset_root)
 
 
-def rival_episodes(episodes: list, label_key: str) -> list:
+def rival_episodes(episodes: list, label_key: str, plans: dict | None = None) -> list:
     """Each episode that reached its own goal again under every rival goal's instruction, as a visual failure.
 
     The goals of a task exclude each other, so an episode that reached its goal did not reach a rival one
@@ -102,7 +102,7 @@ def rival_episodes(episodes: list, label_key: str) -> list:
     for ep in episodes:
         if not ep.labels.get(label_key):
             continue
-        for rival in rival_texts(ep.task):
+        for rival in rival_instructions(ep.task, plans):
             labels = {**ep.labels, label_key: False, "rival_of": ep.index, "task": rival}
             out.append(replace(ep, index=-1 - len(out), task=rival, labels=labels))
     return out
@@ -175,7 +175,7 @@ def run(cfg: EvalVerifiersConfig, world_model: LatentWorldModel | None = None) -
         label_keys["tactile"] = cfg.tactile_label
     results = evaluate_preferences(traces, episodes, label_keys, cfg.max_pairs, cfg.seed)
     if cfg.rival_goals and visual is not None:
-        rivals = rival_episodes(episodes, cfg.visual_label)
+        rivals = rival_episodes(episodes, cfg.visual_label, plans)
         position = {ep.index: i for i, ep in enumerate(episodes)}
         for ep in tqdm(rivals, desc="scoring under rival goals"):
             for source in cfg.sources:

@@ -79,6 +79,29 @@ def rival_texts(text: str, groups: list[list[str]] | None = None) -> list[str]:
     return []
 
 
+def rival_instructions(
+    instruction: str, plans: dict[str, dict[str, Any]] | None = None, groups: list[list[str]] | None = None
+) -> list[str]:
+    """Instructions of the task's other goals: plans whose visual objectives differ from this one's only
+    by rival goals (pipette: "... yellow cup and return" against "... blue cup and return").
+
+    An instruction without a plan falls back to the rivals of the instruction text itself.
+    """
+    plans = DEFAULT_PHASE_PLANS if plans is None else plans
+    if instruction not in plans:
+        return rival_texts(instruction, groups)
+    own = visual_stages(instruction, plans)
+    out = []
+    for other in plans:
+        theirs = visual_stages(other, plans)
+        if other == instruction or len(theirs) != len(own):
+            continue
+        diff = [(a, b) for a, b in zip(own, theirs, strict=True) if a != b]
+        if diff and all(b in rival_texts(a, groups) for a, b in diff):
+            out.append(other)
+    return out
+
+
 def task_family(instruction: str) -> str:
     """Short task name used to group episodes in reports: wipe, insertion, pipette or the instruction."""
     low = instruction.lower()

@@ -99,3 +99,27 @@ def test_parallel_stage_commands_all_run_and_the_first_failure_is_raised(tmp_pat
         tr.run_parallel(jobs, workers=2)
     assert all((tmp_path / f"job{i}").read_text().isdigit() for i in range(3))
     assert (tmp_path / "wipe" / "logs" / "bad.log").is_file()
+
+
+def test_rollout_checkpoints_are_spaced_or_named_and_resume_extends_the_schedule(tmp_path, monkeypatch):
+    def task_run(**kw):
+        return TaskRun(ExperimentConfig(root=str(tmp_path), tasks=["wipe"], base_steps=2000, **kw), "wipe")
+
+    ckpts = task_run().base_dir() / "checkpoints"
+    for step in (250, 500, 750, 1000):
+        (ckpts / f"{step:06d}" / "pretrained_model").mkdir(parents=True)
+        (ckpts / f"{step:06d}" / "pretrained_model" / "train_config.json").write_text("{}")
+    (ckpts / "last").symlink_to(ckpts / "001000")
+    assert [p.name for p in task_run(rollout_checkpoints=2).checkpoints()] == ["000250", "001000"]
+    named = task_run(rollout_steps=[500, 750])
+    assert [p.name for p in named.checkpoints()] == ["000500", "000750"]
+    assert [p.name for p in named.rollout_roots()] == ["step_000500", "step_000750"]
+    with pytest.raises(FileNotFoundError, match=r"rollout_steps \[300\] have no checkpoint"):
+        task_run(rollout_steps=[300]).checkpoints()
+
+    calls = []
+    tr = task_run()
+    monkeypatch.setattr(tr, "run", lambda cmd, log: calls.append(cmd))
+    tr.stage_base()  # 1000 of 2000 steps done: resume the last checkpoint with the longer schedule
+    assert "--resume=true" in calls[0] and "--steps=2000" in calls[0]
+    assert calls[0][1] == f"--config_path={ckpts / 'last' / 'pretrained_model' / 'train_config.json'}"

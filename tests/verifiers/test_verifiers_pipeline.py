@@ -158,3 +158,16 @@ def test_rival_goal_copies_are_visual_failures_of_successful_episodes():
         ("wipe the black marks", -1, 0, False)
     ]
     assert rivals[0].state is eps[0].state  # frames are shared, not copied
+
+
+def test_multi_phase_instructions_have_their_rival_goal():
+    from lerobot_vital.verifiers.data import Episode
+    from lerobot_vital.verifiers.task_texts import rival_instructions
+
+    yellow = "transfer the liquid to the yellow cup and return"
+    blue = "transfer the liquid to the blue cup and return"
+    assert rival_instructions(yellow) == [blue] and rival_instructions(blue) == [yellow]
+    assert rival_instructions("wipe the orange marks") == ["wipe the black marks"]
+    assert rival_instructions("cook") == []
+    eps = [Episode(0, yellow, {}, torch.zeros(2, 8), torch.zeros(2, 7), labels={"visual_success": True})]
+    assert [r.task for r in eval_verifiers.rival_episodes(eps, "visual_success")] == [blue]
