@@ -6,7 +6,6 @@
 See ``lerobot_vital.experiment.pipeline`` for the stages and their outputs.
 """
 
-
 import draccus
 
 from lerobot_vital.experiment.pipeline import ExperimentConfig, run_experiment

@@ -123,7 +123,9 @@ class LatentDynamics(nn.Module):
             nn.Sequential(nn.Linear(self.token_dim, hidden), nn.GELU(), nn.Linear(hidden, d))
             for _, d in modality_shapes
         )
-        self.state_head = nn.Sequential(nn.Linear(self.token_dim, hidden), nn.GELU(), nn.Linear(hidden, state_dim))
+        self.state_head = nn.Sequential(
+            nn.Linear(self.token_dim, hidden), nn.GELU(), nn.Linear(hidden, state_dim)
+        )
         if config.predict_residual:  # start near "copy the input frame"; small, not zero, so that
             for head in [*self.heads, self.state_head]:  # d(prediction)/d(actions) is non-zero at init
                 nn.init.normal_(head[-1].weight, std=1e-3)

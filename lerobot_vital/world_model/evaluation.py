@@ -53,11 +53,15 @@ def latent_rollout_errors(
             cur, st = model.dynamics([c.unsqueeze(1) for c in cur], actions[:, h - 1 : h], st.unsqueeze(1))
             for key, p, t in zip(model.image_keys, cur, tokens, strict=True):
                 n = len(s)
-                sums[f"latent_mse/{h}/{key}"] = sums.get(f"latent_mse/{h}/{key}", 0.0) + float(
-                    ((p - t[:, h]) ** 2).mean()) * n
-                sums[f"copy_mse/{h}/{key}"] = sums.get(f"copy_mse/{h}/{key}", 0.0) + float(
-                    ((t[:, 0] - t[:, h]) ** 2).mean()) * n
-            sums[f"state_mse/{h}"] = sums.get(f"state_mse/{h}", 0.0) + float(((st - states[:, h]) ** 2).mean()) * len(s)
+                sums[f"latent_mse/{h}/{key}"] = (
+                    sums.get(f"latent_mse/{h}/{key}", 0.0) + float(((p - t[:, h]) ** 2).mean()) * n
+                )
+                sums[f"copy_mse/{h}/{key}"] = (
+                    sums.get(f"copy_mse/{h}/{key}", 0.0) + float(((t[:, 0] - t[:, h]) ** 2).mean()) * n
+                )
+            sums[f"state_mse/{h}"] = sums.get(f"state_mse/{h}", 0.0) + float(
+                ((st - states[:, h]) ** 2).mean()
+            ) * len(s)
     out = {k: v / len(starts) for k, v in sums.items()}
     for h in range(1, num_chunks + 1):
         lat = float(np.mean([out[f"latent_mse/{h}/{k}"] for k in model.image_keys]))

@@ -82,7 +82,9 @@ class ActionNoiser:
     probability ``mask_prob`` (ramped linearly to ``max_mask_prob`` over training by the trainer).
     """
 
-    def __init__(self, num_train_timesteps: int = 100, beta_schedule: str = "squaredcos_cap_v2", p: float = 0.05):
+    def __init__(
+        self, num_train_timesteps: int = 100, beta_schedule: str = "squaredcos_cap_v2", p: float = 0.05
+    ):
         from diffusers import DDIMScheduler
 
         scheduler = DDIMScheduler(num_train_timesteps=num_train_timesteps, beta_schedule=beta_schedule)
@@ -95,7 +97,9 @@ class ActionNoiser:
             return actions
         b = actions.shape[0]
         u = torch.rand(b, generator=generator).clamp_min(1e-12)
-        t = torch.floor(torch.log(u) / torch.log(torch.tensor(1.0 - self.p))).long()  # Geometric(p) on {0,1,..}
+        t = torch.floor(
+            torch.log(u) / torch.log(torch.tensor(1.0 - self.p))
+        ).long()  # Geometric(p) on {0,1,..}
         t = t.clamp(max=len(self.alphas_cumprod) - 1)
         alpha_prod_t = self.alphas_cumprod[t].to(actions).view(b, *([1] * (actions.dim() - 1)))
         eps = torch.randn(actions.shape, generator=generator).to(actions)

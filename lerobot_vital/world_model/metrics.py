@@ -83,8 +83,10 @@ def gradient_cosine(pred: Tensor, target: Tensor) -> Tensor:
 def light_directions(azimuths_deg: tuple[float, float, float], elevation_deg: float) -> Tensor:
     """Unit light vectors (3, 3), one row per colour channel (R, G, B)."""
     el = math.radians(elevation_deg)
-    rows = [[math.cos(el) * math.cos(math.radians(a)), math.cos(el) * math.sin(math.radians(a)), math.sin(el)]
-            for a in azimuths_deg]
+    rows = [
+        [math.cos(el) * math.cos(math.radians(a)), math.cos(el) * math.sin(math.radians(a)), math.sin(el)]
+        for a in azimuths_deg
+    ]
     return torch.tensor(rows)
 
 

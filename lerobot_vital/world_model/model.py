@@ -47,19 +47,26 @@ class VitalWorldModel(LatentWorldModel):
         self.state_key = config.state_key
         self.image_keys = config.image_keys
 
-        self.rgb_encoder: ObservationEncoder | None = make_encoder(config.rgb_encoder) if self.camera_keys else None
+        self.rgb_encoder: ObservationEncoder | None = (
+            make_encoder(config.rgb_encoder) if self.camera_keys else None
+        )
         self.tactile_encoder: ObservationEncoder | None = (
             make_encoder(config.tactile_encoder) if self.tactile_key else None
         )
         shapes = [(self.encoder_for(k).num_patches, self.encoder_for(k).token_dim) for k in self.image_keys]
         self.dynamics = LatentDynamics(
-            config.dynamics, shapes, action_input_dim=config.block_size * config.action_dim, state_dim=config.state_dim
+            config.dynamics,
+            shapes,
+            action_input_dim=config.block_size * config.action_dim,
+            state_dim=config.state_dim,
         )
         self.rgb_decoder = (
             LatentDecoder(config.rgb_decoder, config.rgb_encoder.token_dim) if self.camera_keys else None
         )
         self.tactile_decoder = (
-            LatentDecoder(config.tactile_decoder, config.tactile_encoder.token_dim) if self.tactile_key else None
+            LatentDecoder(config.tactile_decoder, config.tactile_encoder.token_dim)
+            if self.tactile_key
+            else None
         )
         self.register_buffer("action_mean", torch.zeros(config.action_dim))
         self.register_buffer("action_std", torch.ones(config.action_dim))
@@ -138,7 +145,9 @@ class VitalWorldModel(LatentWorldModel):
                 observation[self.tactile_key],
                 observation.get(self.tactile_key + BACKGROUND_SUFFIX),
             )
-        latents[STATE_KEY if self.state_key == STATE_KEY else self.state_key] = observation[self.state_key].float()
+        latents[STATE_KEY if self.state_key == STATE_KEY else self.state_key] = observation[
+            self.state_key
+        ].float()
         return latents
 
     def step(self, latents: Latents, actions: Tensor) -> Latents:
@@ -231,11 +240,17 @@ class VitalWorldModel(LatentWorldModel):
         skip = model._skipped_prefixes()
         missing = [k for k in missing if not any(k.startswith(p) for p in skip)]
         if missing or unexpected:
-            raise RuntimeError(f"{path / WEIGHTS_NAME}: missing keys {missing[:8]}, unexpected {unexpected[:8]}")
+            raise RuntimeError(
+                f"{path / WEIGHTS_NAME}: missing keys {missing[:8]}, unexpected {unexpected[:8]}"
+            )
         return model.to(map_location)
 
     def push_to_hub(
-        self, repo_id: str, private: bool = False, commit_message: str = "Upload ViTaL world model", **card: Any
+        self,
+        repo_id: str,
+        private: bool = False,
+        commit_message: str = "Upload ViTaL world model",
+        **card: Any,
     ) -> str:
         """Save to a temporary directory and upload it as a model repo; returns the commit URL."""
         from huggingface_hub import HfApi
@@ -282,7 +297,14 @@ def model_card(model: VitalWorldModel, card_data: dict[str, Any]) -> str:
         "```",
     ]
     if card_data:
-        lines += ["", "## Training and evaluation", "", "```json", json.dumps(card_data, indent=2, default=str), "```"]
+        lines += [
+            "",
+            "## Training and evaluation",
+            "",
+            "```json",
+            json.dumps(card_data, indent=2, default=str),
+            "```",
+        ]
     return "\n".join(lines) + "\n"
 
 

@@ -97,12 +97,16 @@ def run_training(cfg: TrainWorldModelConfig) -> tuple[VitalWorldModel, dict]:
     if cfg.wandb and accelerator.is_main_process:
         import wandb
 
-        wandb_run = wandb.init(project=cfg.wandb_project, config=json.loads(json.dumps(cfg, default=lambda o: o.__dict__)))
+        wandb_run = wandb.init(
+            project=cfg.wandb_project, config=json.loads(json.dumps(cfg, default=lambda o: o.__dict__))
+        )
 
     dataset = open_dataset(cfg.dataset_root, cfg.repo_id)
     root = cache_root(cfg)
     m = cfg.model
-    build_frame_cache(dataset, root, m.image_keys, m.state_key, m.action_key, m.image_size, cfg.cache, accelerator)
+    build_frame_cache(
+        dataset, root, m.image_keys, m.state_key, m.action_key, m.image_size, cfg.cache, accelerator
+    )
     frames = FrameCache(root / FRAMES_DIR)
     train_eps, val_eps = split_episodes(frames.episode_index, cfg.num_val_episodes, cfg.seed)
 
@@ -115,20 +119,46 @@ def run_training(cfg: TrainWorldModelConfig) -> tuple[VitalWorldModel, dict]:
     ae_losses: list[float] = []
     if trainable_enc:
         ae_losses = train_autoencoder(
-            model, frames, train_eps, cfg.autoencoder, out / "checkpoints" / "autoencoder", seed=cfg.seed,
-            accelerator=accelerator, wandb_run=wandb_run,
+            model,
+            frames,
+            train_eps,
+            cfg.autoencoder,
+            out / "checkpoints" / "autoencoder",
+            seed=cfg.seed,
+            accelerator=accelerator,
+            wandb_run=wandb_run,
         )
     latent_dir = build_latent_cache(model, frames, root, cfg.cache, accelerator)
     latents = load_latent_cache(latent_dir)
-    val_fn = (lambda: latent_rollout_errors(model, latents, frames, val_eps, 2, cfg.dynamics.val_windows)) if val_eps else None
+    val_fn = (
+        (lambda: latent_rollout_errors(model, latents, frames, val_eps, 2, cfg.dynamics.val_windows))
+        if val_eps
+        else None
+    )
     dyn_losses = train_dynamics(
-        model, latents, frames, train_eps, cfg.dynamics, out / "checkpoints" / "dynamics", seed=cfg.seed,
-        amp=cfg.amp, accelerator=accelerator, wandb_run=wandb_run, val_fn=val_fn,
+        model,
+        latents,
+        frames,
+        train_eps,
+        cfg.dynamics,
+        out / "checkpoints" / "dynamics",
+        seed=cfg.seed,
+        amp=cfg.amp,
+        accelerator=accelerator,
+        wandb_run=wandb_run,
+        val_fn=val_fn,
     )
     if not trainable_enc:
         ae_losses = train_autoencoder(
-            model, frames, train_eps, cfg.autoencoder, out / "checkpoints" / "decoders", latents=latents,
-            seed=cfg.seed, accelerator=accelerator, wandb_run=wandb_run,
+            model,
+            frames,
+            train_eps,
+            cfg.autoencoder,
+            out / "checkpoints" / "decoders",
+            latents=latents,
+            seed=cfg.seed,
+            accelerator=accelerator,
+            wandb_run=wandb_run,
         )
     info = {
         "dataset_root": str(cfg.dataset_root),

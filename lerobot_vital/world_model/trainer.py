@@ -138,7 +138,9 @@ def split_episodes(episode_index: Tensor, num_val: int, seed: int) -> tuple[list
     """Hold out ``num_val`` whole episodes (seeded choice) -> (train episodes, val episodes)."""
     episodes = sorted(set(episode_index.tolist()))
     if num_val >= len(episodes):
-        raise ValueError(f"num_val_episodes={num_val} leaves no training episode (dataset has {len(episodes)})")
+        raise ValueError(
+            f"num_val_episodes={num_val} leaves no training episode (dataset has {len(episodes)})"
+        )
     rng = random.Random(seed)
     val = sorted(rng.sample(episodes, num_val)) if num_val > 0 else []
     return [e for e in episodes if e not in val], val
@@ -240,7 +242,9 @@ def train_dynamics(
         logger.info("resumed dynamics training from step %d (%s)", start, ckpt.latest())
     loss_module, optimizer = accelerator.prepare(loss_module, optimizer)
     noiser = ActionNoiser(config.noise_timesteps, p=config.noise_p) if config.action_noise else None
-    starts_by_k = {k: window_starts(frames, train_episodes, k, model.block_size) for k in config.rollout_horizons}
+    starts_by_k = {
+        k: window_starts(frames, train_episodes, k, model.block_size) for k in config.rollout_horizons
+    }
     for k, s in starts_by_k.items():
         if len(s) == 0:
             raise ValueError(
@@ -250,8 +254,13 @@ def train_dynamics(
     rank = accelerator.process_index
     losses: list[float] = []
     model.dynamics.train()
-    bar = tqdm(range(start, config.steps), desc="dynamics", initial=start, total=config.steps,
-               disable=not accelerator.is_main_process)
+    bar = tqdm(
+        range(start, config.steps),
+        desc="dynamics",
+        initial=start,
+        total=config.steps,
+        disable=not accelerator.is_main_process,
+    )
     for step in bar:
         if stop_at is not None and step >= stop_at:
             break
@@ -274,7 +283,7 @@ def train_dynamics(
         optimizer.step()
         losses.append(float(loss))
         if accelerator.is_main_process and (step + 1) % config.log_every == 0:
-            bar.set_postfix(loss=f"{np.mean(losses[-config.log_every:]):.4f}", k=k)
+            bar.set_postfix(loss=f"{np.mean(losses[-config.log_every :]):.4f}", k=k)
             if wandb_run is not None:
                 wandb_run.log({"dynamics/loss": float(loss), "dynamics/k": k}, step=step + 1)
         if val_fn is not None and config.val_every and (step + 1) % config.val_every == 0:
@@ -286,12 +295,16 @@ def train_dynamics(
                 wandb_run.log({f"val/{k_}": v for k_, v in metrics.items()}, step=step + 1)
         last = step + 1 == config.steps or (stop_at is not None and step + 1 == stop_at)
         if ((step + 1) % config.save_every == 0 or last) and accelerator.is_main_process:
-            ckpt.save(step + 1, {
-                "dynamics": accelerator.unwrap_model(loss_module).dynamics.state_dict(),
-                "optimizer": optimizer.state_dict() if not hasattr(optimizer, "optimizer")
-                else optimizer.optimizer.state_dict(),
-                "step": step + 1,
-            })
+            ckpt.save(
+                step + 1,
+                {
+                    "dynamics": accelerator.unwrap_model(loss_module).dynamics.state_dict(),
+                    "optimizer": optimizer.state_dict()
+                    if not hasattr(optimizer, "optimizer")
+                    else optimizer.optimizer.state_dict(),
+                    "step": step + 1,
+                },
+            )
     model.dynamics.eval()
     return losses
 
@@ -322,11 +335,15 @@ def train_autoencoder(
         if getattr(model, name) is not None:
             modules[name] = getattr(model, name)
     optimizer = torch.optim.AdamW(modules.parameters(), lr=config.lr)
-    discs = nn.ModuleList(
-        PatchDiscriminator(config.disc_ndf, config.disc_layers) for _ in model.image_keys
-    ) if config.gan_weight > 0 else None
+    discs = (
+        nn.ModuleList(PatchDiscriminator(config.disc_ndf, config.disc_layers) for _ in model.image_keys)
+        if config.gan_weight > 0
+        else None
+    )
     disc_opt = (
-        torch.optim.AdamW(discs.parameters(), lr=config.disc_lr, betas=(0.5, 0.9)) if discs is not None else None
+        torch.optim.AdamW(discs.parameters(), lr=config.disc_lr, betas=(0.5, 0.9))
+        if discs is not None
+        else None
     )
     lpips = OptionalLPIPS() if config.lpips_weight > 0 else None
     ckpt = Checkpointer(checkpoint_dir)
@@ -347,8 +364,13 @@ def train_autoencoder(
     pool = torch.nonzero(torch.isin(frames.episode_index, torch.tensor(train_episodes))).squeeze(1)
     losses: list[float] = []
     modules.train()
-    bar = tqdm(range(start, config.steps), desc="autoencoder", initial=start, total=config.steps,
-               disable=not accelerator.is_main_process)
+    bar = tqdm(
+        range(start, config.steps),
+        desc="autoencoder",
+        initial=start,
+        total=config.steps,
+        disable=not accelerator.is_main_process,
+    )
     for step in bar:
         torch.manual_seed(seed * 1_000_003 + step * 89)
         gen = torch.Generator().manual_seed(seed * 104_729 + step * 13)
@@ -366,7 +388,9 @@ def train_autoencoder(
                         x = frames.images(key, frames.window_index(idx, enc.num_frames)).to(dev)
                     else:
                         x = target
-                    bg = frames.images(key, frames.episode_start[idx]).to(dev) if enc.uses_background else None
+                    bg = (
+                        frames.images(key, frames.episode_start[idx]).to(dev) if enc.uses_background else None
+                    )
                     z = model.encode_key(key, x, bg)
             pred = model.decoder_for(key)(z)
             if pred.shape[-2:] != target.shape[-2:]:
@@ -393,7 +417,7 @@ def train_autoencoder(
             disc_opt.step()
         losses.append(float(total.detach()))
         if (step + 1) % config.log_every == 0:
-            bar.set_postfix(loss=f"{np.mean(losses[-config.log_every:]):.4f}")
+            bar.set_postfix(loss=f"{np.mean(losses[-config.log_every :]):.4f}")
             if wandb_run is not None:
                 wandb_run.log({"autoencoder/loss": float(total)}, step=step + 1)
         if (step + 1) % config.save_every == 0 or step + 1 == config.steps:

@@ -79,7 +79,9 @@ def test_report_aggregates_episode_logs_and_traces(tmp_path):
 
 
 def test_eval_command_of_a_shipped_bundle(tmp_path):
-    cfg = ExperimentConfig(root=str(tmp_path), tasks=["wipe"], use_bundle=True, bundle_dir=str(tmp_path / "b"))
+    cfg = ExperimentConfig(
+        root=str(tmp_path), tasks=["wipe"], use_bundle=True, bundle_dir=str(tmp_path / "b")
+    )
     tr = TaskRun(cfg, "wipe")
     cmd = tr.eval_command("vital", "orange", tmp_path / "out")
     assert f"--policy.path={tmp_path / 'b' / 'wipe'}" in cmd and "--policy.mode=vital" in cmd

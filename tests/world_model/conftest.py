@@ -19,7 +19,9 @@ def _threads():
 
 
 def tiny_config(**overrides) -> VitalWorldModelConfig:
-    enc = dict(type="trainable", image_size=16, channels=16, num_downsamples=2, num_res_blocks=1, embed_dim=16)
+    enc = dict(
+        type="trainable", image_size=16, channels=16, num_downsamples=2, num_res_blocks=1, embed_dim=16
+    )
     dec = dict(channels=16, num_res_blocks=1, res_channels=8, upsample_factors=[2, 2])
     kwargs = dict(
         camera_keys=list(CAMS),
@@ -28,8 +30,17 @@ def tiny_config(**overrides) -> VitalWorldModelConfig:
         image_size=16,
         rgb_encoder=EncoderConfig(**enc),
         tactile_encoder=EncoderConfig(**enc),
-        dynamics=DynamicsConfig(proj_dim=16, action_hidden_dim=16, action_emb_dim=8, depth=2, num_heads=2,
-                                head_dim=8, mlp_dim=32, dropout=0.0, predict_residual=True),
+        dynamics=DynamicsConfig(
+            proj_dim=16,
+            action_hidden_dim=16,
+            action_emb_dim=8,
+            depth=2,
+            num_heads=2,
+            head_dim=8,
+            mlp_dim=32,
+            dropout=0.0,
+            predict_residual=True,
+        ),
         rgb_decoder=DecoderConfig(**dec),
         tactile_decoder=DecoderConfig(**dec),
     )

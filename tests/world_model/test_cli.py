@@ -18,7 +18,9 @@ def test_train_then_eval_commands(tiny_dataset, tmp_path, monkeypatch):
         output_dir=str(tmp_path / "out"),
         model=tiny_config(),
         autoencoder=AutoencoderTrainConfig(steps=10, batch_size=4, log_every=5, save_every=10),
-        dynamics=DynamicsTrainConfig(steps=10, batch_size=4, log_every=5, save_every=5, val_every=5, val_windows=8),
+        dynamics=DynamicsTrainConfig(
+            steps=10, batch_size=4, log_every=5, save_every=5, val_every=5, val_windows=8
+        ),
         num_val_episodes=1,
     )
     cfg.cache.cache_dir = str(tmp_path / "cache")
@@ -26,11 +28,19 @@ def test_train_then_eval_commands(tiny_dataset, tmp_path, monkeypatch):
     assert len(info["val_episodes"]) == 1 and "improvement/2" in info["held_out"]
     model = load_world_model(tmp_path / "out" / "pretrained_model")
     assert model.image_keys == tiny_config().image_keys
-    monkeypatch.setattr(sys, "argv", [
-        "eval", f"--model_path={tmp_path / 'out' / 'pretrained_model'}", f"--dataset_root={tiny_dataset.root}",
-        f"--output_dir={tmp_path / 'eval'}", f"--cache.cache_dir={tmp_path / 'cache'}", "--max_windows=4",
-        "--fid=false",
-    ])
+    monkeypatch.setattr(
+        sys,
+        "argv",
+        [
+            "eval",
+            f"--model_path={tmp_path / 'out' / 'pretrained_model'}",
+            f"--dataset_root={tiny_dataset.root}",
+            f"--output_dir={tmp_path / 'eval'}",
+            f"--cache.cache_dir={tmp_path / 'cache'}",
+            "--max_windows=4",
+            "--fid=false",
+        ],
+    )
     eval_world_model.main()
     metrics = json.loads((tmp_path / "eval" / "metrics.json").read_text())
     assert metrics["episodes"] == info["val_episodes"]

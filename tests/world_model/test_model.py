@@ -16,8 +16,17 @@ def _obs(model, b=3):
 
 def test_causal_mask_admits_no_look_ahead():
     torch.manual_seed(0)
-    cfg = DynamicsConfig(proj_dim=8, action_hidden_dim=8, action_emb_dim=4, depth=2, num_heads=2, head_dim=4,
-                         mlp_dim=16, dropout=0.0, num_hist=3)
+    cfg = DynamicsConfig(
+        proj_dim=8,
+        action_hidden_dim=8,
+        action_emb_dim=4,
+        depth=2,
+        num_heads=2,
+        head_dim=4,
+        mlp_dim=16,
+        dropout=0.0,
+        num_hist=3,
+    )
     dyn = LatentDynamics(cfg, [(4, 6), (4, 5)], action_input_dim=6, state_dim=3).eval()
     tokens = [torch.randn(2, 3, 4, 6), torch.randn(2, 3, 4, 5)]
     actions, state = torch.randn(2, 3, 6), torch.randn(2, 3, 3)

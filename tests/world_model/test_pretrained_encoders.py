@@ -6,20 +6,46 @@ from lerobot_vital.world_model.encoders.anytouch2 import AnyTouch2Model
 
 
 def tiny_anytouch_config(path=None) -> EncoderConfig:
-    return EncoderConfig(type="anytouch2", pretrained_path=path, image_size=32, num_frames=4, hidden_size=24,
-                         num_layers=2, num_heads=2, intermediate_size=48, patch_size=16, projection_dim=12)
+    return EncoderConfig(
+        type="anytouch2",
+        pretrained_path=path,
+        image_size=32,
+        num_frames=4,
+        hidden_size=24,
+        num_layers=2,
+        num_heads=2,
+        intermediate_size=48,
+        patch_size=16,
+        projection_dim=12,
+    )
 
 
 def published_keys(num_layers: int) -> dict[str, str]:
     """The checkpoint's key names (without the touch_mae_model. prefix), from the notes' layout."""
-    keys = ["touch_model.embeddings.class_embedding", "touch_model.embeddings.patch_embedding.weight",
-            "touch_model.embeddings.position_embedding.weight", "touch_model.pre_layrnorm.weight",
-            "touch_model.pre_layrnorm.bias", "touch_model.post_layernorm.weight",
-            "touch_model.post_layernorm.bias", "touch_projection.weight", "sensor_token", "new_position_ids"]
+    keys = [
+        "touch_model.embeddings.class_embedding",
+        "touch_model.embeddings.patch_embedding.weight",
+        "touch_model.embeddings.position_embedding.weight",
+        "touch_model.pre_layrnorm.weight",
+        "touch_model.pre_layrnorm.bias",
+        "touch_model.post_layernorm.weight",
+        "touch_model.post_layernorm.bias",
+        "touch_projection.weight",
+        "sensor_token",
+        "new_position_ids",
+    ]
     for i in range(num_layers):
         p = f"touch_model.encoder.layers.{i}."
-        for m in ("self_attn.q_proj", "self_attn.k_proj", "self_attn.v_proj", "self_attn.out_proj",
-                  "layer_norm1", "layer_norm2", "mlp.fc1", "mlp.fc2"):
+        for m in (
+            "self_attn.q_proj",
+            "self_attn.k_proj",
+            "self_attn.v_proj",
+            "self_attn.out_proj",
+            "layer_norm1",
+            "layer_norm2",
+            "mlp.fc1",
+            "mlp.fc2",
+        ):
             keys += [p + m + ".weight", p + m + ".bias"]
     return keys
 
@@ -34,8 +60,9 @@ def test_anytouch2_loads_published_layout_strictly(tmp_path):
     g = torch.Generator().manual_seed(0)
     ckpt = {}
     for k, s in shapes.items():
-        ckpt["touch_mae_model." + k] = (torch.arange(s[-1]).expand(s).clone() if k == "new_position_ids"
-                                        else torch.randn(s, generator=g))
+        ckpt["touch_mae_model." + k] = (
+            torch.arange(s[-1]).expand(s).clone() if k == "new_position_ids" else torch.randn(s, generator=g)
+        )
     ckpt["touch_mae_model.decoder_embed.weight"] = torch.randn(4, 4)  # dropped like the official loader
     ckpt["touch_mae_model.mask_token"] = torch.randn(1, 1, 24)
     torch.save(ckpt, tmp_path / "checkpoint-4frames.pth")
@@ -59,14 +86,24 @@ def test_anytouch2_loads_published_layout_strictly(tmp_path):
 
 
 def test_dinov3_tiny_config_and_save_load(tmp_path):
-    cfg = EncoderConfig(type="dinov3", image_size=224, hidden_size=32, intermediate_size=64, num_layers=2,
-                        num_heads=2, patch_size=16, num_register_tokens=4)
+    cfg = EncoderConfig(
+        type="dinov3",
+        image_size=224,
+        hidden_size=32,
+        intermediate_size=64,
+        num_layers=2,
+        num_heads=2,
+        patch_size=16,
+        num_register_tokens=4,
+    )
     enc = DINOv3Encoder(cfg).eval()
     assert sum(p.numel() for p in enc.parameters()) < 60_000
     x = torch.rand(2, 3, 64, 64)
     tokens = enc(x)
     assert tokens.shape == (2, 196, 32)
     enc.model.save_pretrained(tmp_path / "dino")
-    loaded = DINOv3Encoder(EncoderConfig(type="dinov3", image_size=224, pretrained_path=str(tmp_path / "dino"))).eval()
+    loaded = DINOv3Encoder(
+        EncoderConfig(type="dinov3", image_size=224, pretrained_path=str(tmp_path / "dino"))
+    ).eval()
     assert loaded.config.hidden_size == 32 and loaded.config.num_layers == 2
     torch.testing.assert_close(loaded(x), tokens)

@@ -27,7 +27,15 @@ BACKGROUND_OFFSET = 130.0 / 255.0
 CHECKPOINT_PREFIX = "touch_mae_model."
 ANYTOUCH2_REPO_ID = "xxuan01/AnyTouch2-Model"
 ANYTOUCH2_FILENAME = "checkpoint-4frames.pth"
-SENSOR_IDS = {"gelsight": 0, "digit": 1, "gelslim": 2, "gelsight_mini": 3, "duragel": 4, "dm": 5, "universal": -1}
+SENSOR_IDS = {
+    "gelsight": 0,
+    "digit": 1,
+    "gelslim": 2,
+    "gelsight_mini": 3,
+    "duragel": 4,
+    "dm": 5,
+    "universal": -1,
+}
 
 
 class _Attention(nn.Module):
@@ -46,7 +54,9 @@ class _Attention(nn.Module):
         def split(t: Tensor) -> Tensor:
             return t.view(b, n, h, d // h).transpose(1, 2)  # (B, h, N, d/h)
 
-        out = F.scaled_dot_product_attention(split(self.q_proj(x)), split(self.k_proj(x)), split(self.v_proj(x)))
+        out = F.scaled_dot_product_attention(
+            split(self.q_proj(x)), split(self.k_proj(x)), split(self.v_proj(x))
+        )
         return self.out_proj(out.transpose(1, 2).reshape(b, n, d))
 
 
@@ -89,13 +99,19 @@ class _Embeddings(nn.Module):
         super().__init__()
         self.class_embedding = nn.Parameter(torch.zeros(dim))
         self.patch_embedding = nn.Conv3d(
-            3, dim, kernel_size=(tubelet, patch_size, patch_size), stride=(tubelet, patch_size, patch_size), bias=False
+            3,
+            dim,
+            kernel_size=(tubelet, patch_size, patch_size),
+            stride=(tubelet, patch_size, patch_size),
+            bias=False,
         )
         self.position_embedding = nn.Embedding(num_positions, dim)
 
 
 class _TouchModel(nn.Module):
-    def __init__(self, dim: int, depth: int, num_heads: int, hidden: int, patch: int, tubelet: int, npos: int):
+    def __init__(
+        self, dim: int, depth: int, num_heads: int, hidden: int, patch: int, tubelet: int, npos: int
+    ):
         super().__init__()
         self.embeddings = _Embeddings(dim, patch, tubelet, npos)
         self.pre_layrnorm = nn.LayerNorm(dim, eps=1e-5)  # (sic) the CLIP checkpoint name
