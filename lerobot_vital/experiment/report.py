@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 import statistics
 from pathlib import Path
 
@@ -84,6 +85,23 @@ def collect(cfg: ExperimentConfig) -> dict:
     return out
 
 
+def copy_videos(cfg: ExperimentConfig, results: Path, per_goal: int = 1) -> dict[str, list[str]]:
+    """Copy the first ``per_goal`` lerobot-eval videos of every task, method and goal into
+    ``results/videos`` (``<task>_<method>_<goal>_<n>.mp4``); returns the paths by task, relative to results."""
+    out: dict[str, list[str]] = {}
+    for task in cfg.tasks:
+        tr = TaskRun(cfg, task)
+        for method in METHODS:
+            for goal_dir in sorted((tr.dir / "eval" / method).glob("*/")):
+                videos = sorted(goal_dir.glob("videos/**/*.mp4"), key=lambda p: (len(p.name), p.name))
+                for i, video in enumerate(videos[:per_goal]):
+                    dest = results / "videos" / f"{task}_{method}_{goal_dir.name}_{i}.mp4"
+                    dest.parent.mkdir(parents=True, exist_ok=True)
+                    shutil.copyfile(video, dest)
+                    out.setdefault(task, []).append(str(dest.relative_to(results)))
+    return out
+
+
 def _success_table(data: dict) -> list[str]:
     lines = ["| task | method | overall | visual | contact | n |", "|---|---|---|---|---|---|"]
     for task, d in data["tasks"].items():
@@ -133,6 +151,7 @@ def write_report(cfg: ExperimentConfig, machine: str | None = None) -> dict:
     data["machine"] = machine or f"{platform.machine()} CPU, device={cfg.device}"
     results = Path(cfg.results_dir)
     results.mkdir(parents=True, exist_ok=True)
+    data["videos"] = copy_videos(cfg, results)
     (results / "experiment.json").write_text(json.dumps(data, indent=2))
     md = [
         "# Simulated experiment",
@@ -143,6 +162,9 @@ def write_report(cfg: ExperimentConfig, machine: str | None = None) -> dict:
         "",
     ]
     md += _success_table(data) + ["", "## Runtime per steering step (median ms)", ""] + _runtime_table(data)
+    if data["videos"]:
+        md += ["", "## lerobot-eval videos (first episode per goal)", ""]
+        md += [f"- [{Path(v).stem}]({v})" for task in data["videos"].values() for v in task]
     (results / "experiment.md").write_text("\n".join(md) + "\n")
     plot_success(data, results / "success.png")
     print("\n".join(md))

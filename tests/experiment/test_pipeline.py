@@ -67,6 +67,10 @@ def test_report_aggregates_episode_logs_and_traces(tmp_path):
                 json.dumps({"timing_ms": {"total": t, "sampling": 1.0}}) + "\n" for t in (10.0, 30.0, 20.0)
             )
         )
+        videos = out / "videos" / "vital_sim_0"
+        videos.mkdir(parents=True)
+        for i in (10, 2, 1):  # lerobot-eval numbers episodes without padding
+            (videos / f"eval_episode_{i}.mp4").write_bytes(f"{goal}{i}".encode())
     row = method_success(tr, "vital")
     assert row["n"] == 8 and row["overall"] == 50.0 and row["visual"] == 75.0 and row["contact"] == 62.5
     assert row["overall_se"] == pytest.approx(binomial_se(4, 8)) == pytest.approx(17.68, abs=0.01)
@@ -76,6 +80,9 @@ def test_report_aggregates_episode_logs_and_traces(tmp_path):
     assert data["tasks"]["wipe"]["success"]["vital"]["overall"] == 50.0
     assert (tmp_path / "results" / "experiment.md").read_text().count("| wipe | vital |") == 2
     assert (tmp_path / "results" / "success.png").stat().st_size > 0
+    assert data["videos"] == {"wipe": ["videos/wipe_vital_black_0.mp4", "videos/wipe_vital_orange_0.mp4"]}
+    assert (tmp_path / "results" / "videos" / "wipe_vital_orange_0.mp4").read_bytes() == b"orange1"
+    assert "videos/wipe_vital_black_0.mp4" in (tmp_path / "results" / "experiment.md").read_text()
 
 
 def test_eval_command_of_a_shipped_bundle(tmp_path):
