@@ -24,6 +24,7 @@ from lerobot_vital.world_model.cache import (
 )
 from lerobot_vital.world_model.evaluation import (
     latent_rollout_errors,
+    paired_differences,
     rollout_figure,
     sliding_window_image_metrics,
 )
@@ -56,16 +57,24 @@ class EvalWorldModelConfig:
     #: GelSight light azimuths (R, G, B) and elevation, degrees, for photometric stereo.
     light_azimuths: list[float] = field(default_factory=lambda: [90.0, 210.0, 330.0])
     light_elevation: float = 45.0
+    #: output_dir of another model's evaluation on the same episodes and windows (for example the
+    #: tactile-only ablation): writes comparison.json, this model minus that one per window, mean ± s.e.
+    compare_to: str | None = None
 
 
 def format_table(results: dict) -> str:
-    names = sorted(set(results["model"]) | set(results["copy_last"]))
-    lines = [f"{'metric':48s} {'model':>12s} {'copy-last':>12s}", "-" * 74]
+    """Model against copy-last-frame, one row per metric, with the standard error over windows."""
+    names = sorted(n for n in set(results["model"]) | set(results["copy_last"]) if not n.endswith("_se"))
+
+    def cell(res: dict, n: str) -> str:
+        if res.get(n) is None:
+            return "n/a"
+        se = res.get(f"{n}_se")
+        return f"{res[n]:.4f}" + ("" if se is None else f" ± {se:.4f}")
+
+    lines = [f"{'metric':48s} {'model':>18s} {'copy-last':>18s}", "-" * 86]
     for n in names:
-        a, b = results["model"].get(n), results["copy_last"].get(n)
-        fa = "n/a" if a is None else f"{a:.4f}"
-        fb = "n/a" if b is None else f"{b:.4f}"
-        lines.append(f"{n:48s} {fa:>12s} {fb:>12s}")
+        lines.append(f"{n:48s} {cell(results['model'], n):>18s} {cell(results['copy_last'], n):>18s}")
     return "\n".join(lines)
 
 
@@ -85,6 +94,7 @@ def evaluate(cfg: EvalWorldModelConfig) -> dict:
     if not episodes:
         _, episodes = split_episodes(frames.episode_index, cfg.num_val_episodes, cfg.seed)
     latents = load_latent_cache(build_latent_cache(model, frames, root, cfg.cache))
+    windows: dict = {}
     results = sliding_window_image_metrics(
         model,
         latents,
@@ -95,6 +105,7 @@ def evaluate(cfg: EvalWorldModelConfig) -> dict:
         compute_fid=cfg.fid,
         light_azimuths=tuple(cfg.light_azimuths),
         light_elevation=cfg.light_elevation,
+        per_window=windows,
     )
     results["latent_rollout"] = latent_rollout_errors(
         model, latents, frames, episodes, cfg.rollout_chunks, cfg.max_windows
@@ -103,6 +114,7 @@ def evaluate(cfg: EvalWorldModelConfig) -> dict:
     out = Path(cfg.output_dir)
     out.mkdir(parents=True, exist_ok=True)
     (out / "metrics.json").write_text(json.dumps(results, indent=2))
+    (out / "windows.json").write_text(json.dumps({"episodes": episodes, **windows}))
     rollout_figure(model, latents, frames, episodes[0], out / "rollout.png")
     print(format_table(results))
     lr = results["latent_rollout"]
@@ -111,6 +123,20 @@ def evaluate(cfg: EvalWorldModelConfig) -> dict:
             f"latent MSE after {h} chunk(s): model {lr[f'latent_mse/{h}']:.4f}  copy-last "
             f"{lr[f'copy_mse/{h}']:.4f}  improvement {100 * lr[f'improvement/{h}']:.1f}%"
         )
+    if cfg.compare_to:
+        other = Path(cfg.compare_to) / "windows.json"
+        if not other.is_file():
+            raise FileNotFoundError(f"compare_to: {other} not found (evaluate that model first)")
+        theirs = json.loads(other.read_text())
+        if theirs.get("episodes") != episodes:
+            raise ValueError(f"compare_to: {other} was evaluated on other episodes: {theirs.get('episodes')}")
+        comparison = paired_differences(windows["model"], theirs["model"])
+        (out / "comparison.json").write_text(
+            json.dumps({"compare_to": cfg.compare_to, **comparison}, indent=2)
+        )
+        print(f"this model minus {cfg.compare_to}, paired over windows (mean ± s.e.):")
+        for name, d in comparison.items():
+            print(f"  {name:46s} {d['mean']:+.4f} ± {d['se']:.4f}")
     print(f"wrote {out / 'metrics.json'} and {out / 'rollout.png'}")
     return results
 

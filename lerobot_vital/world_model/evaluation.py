@@ -85,10 +85,13 @@ def sliding_window_image_metrics(
     compute_fid: bool = True,
     light_azimuths: tuple[float, float, float] = (90.0, 210.0, 330.0),
     light_elevation: float = 45.0,
+    per_window: dict | None = None,
 ) -> dict[str, dict[str, float | None]]:
     """Sliding-window protocol: from the real observation at t (tactile window ending at t) and actions
     t..t+F-1, predict frame t+F; advance one step and repeat. Returns {"model": {...}, "copy_last": {...}}
-    with per-camera RGB metrics and tactile metrics (flow/gradient/height against the frame at t)."""
+    with per-camera RGB metrics and tactile metrics (flow/gradient/height against the frame at t), each
+    with its standard error over windows (``<metric>_se``). ``per_window``, if given, receives every
+    window's values ({method: {metric: [...]}}) for paired comparisons (``paired_differences``)."""
     model.eval()
     starts = _subsample(window_starts(frames, episodes, 1, model.block_size), max_windows, seed)
     lpips = OptionalLPIPS()
@@ -135,11 +138,29 @@ def sliding_window_image_metrics(
     out: dict[str, dict[str, float | None]] = {}
     for method, values in acc.items():
         out[method] = {k: float(np.mean(v)) for k, v in sorted(values.items())}
+        # standard error over windows (the windows are the same for every model: compare paired)
+        out[method] |= {
+            f"{k}_se": float(np.std(v, ddof=1) / np.sqrt(len(v))) for k, v in values.items() if len(v) > 1
+        }
         for key in model.camera_keys:
             if not lpips.available:
                 out[method][f"{key}/lpips"] = None
             out[method][f"{key}/fid"] = fids[method][key].compute() if compute_fid else None
     out["model"]["num_windows"] = float(len(starts))
+    if per_window is not None:
+        per_window.update(acc)
+    return out
+
+
+def paired_differences(a: dict[str, list[float]], b: dict[str, list[float]]) -> dict[str, dict[str, float]]:
+    """Mean and standard error of ``a - b`` per metric over the same windows (two models evaluated with the
+    same episodes, ``max_windows`` and seed); metrics whose window counts differ are skipped."""
+    out = {}
+    for name in sorted(set(a) & set(b)):
+        if len(a[name]) != len(b[name]) or len(a[name]) < 2:
+            continue
+        d = np.asarray(a[name], np.float64) - np.asarray(b[name], np.float64)
+        out[name] = {"mean": float(d.mean()), "se": float(d.std(ddof=1) / np.sqrt(len(d))), "n": len(d)}
     return out
 
 

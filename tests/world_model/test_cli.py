@@ -46,3 +46,11 @@ def test_train_then_eval_commands(tiny_dataset, tmp_path, monkeypatch):
     assert metrics["episodes"] == info["val_episodes"]
     assert "observation.images.gelsight/height_mae" in metrics["copy_last"]
     assert (tmp_path / "eval" / "rollout.png").stat().st_size > 1000
+    # the same model compared with itself, paired over the same windows: every difference is zero
+    argv = [a.replace(str(tmp_path / "eval"), str(tmp_path / "eval2")) for a in sys.argv]
+    monkeypatch.setattr(sys, "argv", [*argv, f"--compare_to={tmp_path / 'eval'}"])
+    eval_world_model.main()
+    comparison = json.loads((tmp_path / "eval2" / "comparison.json").read_text())
+    epe = comparison["observation.images.gelsight/flow_epe"]
+    assert epe["n"] == 4 and epe["mean"] == pytest.approx(0.0, abs=1e-9)
+    assert metrics["model"]["observation.images.gelsight/flow_epe_se"] >= 0

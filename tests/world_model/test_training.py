@@ -120,4 +120,7 @@ def test_losses_fall_and_training_resumes_exactly(tiny_dataset, tmp_path):
     assert {"observation.images.front/psnr", f"{TACTILE}/flow_epe", f"{TACTILE}/height_rmse"} <= set(
         res["model"]
     )
+    assert (
+        res["model"][f"{TACTILE}/flow_epe_se"] >= 0 and "observation.images.front/psnr_se" in res["copy_last"]
+    )
     json.dumps(res)
