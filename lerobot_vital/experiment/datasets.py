@@ -41,6 +41,9 @@ def merge_datasets(sources: list[Path], target: Path, repo_id: str) -> None:
         aggr_repo_id=repo_id,
         roots=[Path(s) for s in sources],
         aggr_root=tmp,
+        # one output file per source file: appending rewrites (and re-embeds the images of) the whole
+        # growing file each time, quadratic in the dataset size
+        concatenate_data=False,
     )
     (tmp / "meta" / LABELS_FILE).write_text("".join(json.dumps(r) + "\n" for r in labels))
     if target.exists():

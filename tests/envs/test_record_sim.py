@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from lerobot_vital.scripts import record_sim
 from lerobot_vital.scripts.record_sim import (
@@ -274,3 +275,26 @@ def test_killed_recording_keeps_committed_episodes_and_resumes(tmp_path):
     for key in want:
         for stat in want[key]:
             np.testing.assert_allclose(np.asarray(got[key][stat]), np.asarray(want[key][stat]), rtol=1e-5)
+
+
+def test_merged_datasets_reload_with_every_episode_and_relabelled(tmp_path):
+    """Demonstrations + rollouts merged into one world-model dataset (the pipeline's ``wm_data`` stage)."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from lerobot_vital.experiment.datasets import merge_datasets
+
+    a, b, merged = tmp_path / "a", tmp_path / "b", tmp_path / "merged"
+    main([*_small_run_args(a), "--num_episodes=2"])
+    main([*_small_run_args(b), "--num_episodes=1", "--seed=7"])
+    merge_datasets([a, b], merged, "local/merged")
+    dataset = LeRobotDataset("local/merged", root=merged)
+    sources = [LeRobotDataset("local/vital_test", root=r) for r in (a, b)]
+    assert dataset.num_episodes == 3 and dataset.num_frames == sum(s.num_frames for s in sources)
+    last = dataset[dataset.num_frames - 1]  # the second source's last frame, images decoded
+    torch.testing.assert_close(
+        last["observation.images.front"], sources[1][sources[1].num_frames - 1]["observation.images.front"]
+    )
+    labels = [json.loads(line) for line in (merged / LABELS_FILE).read_text().splitlines()]
+    assert [r["episode_index"] for r in labels] == [0, 1, 2]
+    assert [r["source_dataset"] for r in labels] == [str(a), str(a), str(b)]
+    assert not (tmp_path / "merged.tmp").exists()
