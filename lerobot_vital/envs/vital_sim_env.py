@@ -12,6 +12,7 @@ finger targets from fully open to fully closed, so the grip force is continuous.
 
 from __future__ import annotations
 
+import collections
 import json
 import os
 
@@ -21,7 +22,14 @@ from gymnasium import spaces
 
 from lerobot_vital.envs import scene
 from lerobot_vital.envs.tactile import GelSightRenderer
-from lerobot_vital.envs.tasks import DEFAULT_EPISODE_LENGTH, GOALS, TASK_CLASSES, TASKS, ContactSummary
+from lerobot_vital.envs.tasks import (
+    DEFAULT_EPISODE_LENGTH,
+    GOALS,
+    TASK_CLASSES,
+    TASKS,
+    ContactState,
+    ContactSummary,
+)
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 # Mesa's CPU rasteriser spawns one thread per host core by default; at 96x96 that costs more than it
@@ -147,6 +155,7 @@ class VitalSimEnv(gym.Env):
         self.contact = self._measure_contacts()
         self.task_logic.update(self.contact)
         self._step = 0
+        self._grasped_steps, self._state_steps = 0, collections.Counter()
         obs = self._observe()
         return obs, self._info(self.task_logic.evaluate(self.contact))
 
@@ -167,6 +176,8 @@ class VitalSimEnv(gym.Env):
         self.task_logic.update(self.contact)
         self._step += 1
         result = self.task_logic.evaluate(self.contact)
+        self._grasped_steps += bool(self.task_logic.grasped)
+        self._state_steps[ContactState(result["contact_state"]).name.lower()] += 1
         info = self._info(result)
         terminated = bool(info["is_success"])
         truncated = self._step >= self._max_episode_steps
@@ -185,6 +196,9 @@ class VitalSimEnv(gym.Env):
             "steps": self._step,
             **{k: bool(info[k]) for k in ("visual_success", "contact_success", "is_success")},
             "progress": float(info["progress"]),
+            # where an episode fails: did it hold the object, and how long in each contact state
+            "grasped_steps": self._grasped_steps,
+            "contact_state_steps": dict(sorted(self._state_steps.items())),
         }
         with open(self.episode_log, "a") as f:
             f.write(json.dumps(record) + "\n")

@@ -223,3 +223,25 @@ def test_episode_log_records_each_outcome_once(tmp_path):
     assert all(r["goal"] == "black" and r["steps"] == 12 and r["is_success"] is False for r in rows)
     assert rows[-1]["visual_success"] == info["visual_success"]
     assert rows[-1]["contact_success"] == info["contact_success"]
+    assert rows[0]["grasped_steps"] == 0 and rows[0]["contact_state_steps"] == {"no_contact": 12}
+
+
+def test_episode_log_counts_grasp_and_contact_states_of_an_expert_wipe(tmp_path):
+    import json
+
+    log = tmp_path / "episodes.jsonl"
+    env = VitalSimEnv("wipe", "orange", image_size=16, episode_log=str(log))
+    obs, _ = env.reset(seed=3)
+    expert = ScriptedExpert(env, "good", seed=3)
+    expert.reset()
+    done = False
+    while not done:
+        obs, _, terminated, truncated, info = env.step(expert.act(obs))
+        done = terminated or truncated
+    env.close()
+    (row,) = [json.loads(line) for line in log.read_text().splitlines()]
+    assert row["is_success"] and 0 < row["grasped_steps"] <= row["steps"]
+    assert (
+        row["contact_state_steps"].get("firm", 0) > 0
+        and sum(row["contact_state_steps"].values()) == row["steps"]
+    )

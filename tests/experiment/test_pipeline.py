@@ -58,7 +58,10 @@ def test_report_aggregates_episode_logs_and_traces(tmp_path):
         (out / "eval_info.json").write_text("{}")
         Path(f"{out}.episodes.jsonl").write_text(
             "".join(
-                json.dumps({"visual_success": v, "contact_success": c, "is_success": v and c}) + "\n"
+                json.dumps(
+                    {"visual_success": v, "contact_success": c, "is_success": v and c, "grasped_steps": 3 * v}
+                )
+                + "\n"
                 for v, c in rows
             )
         )
@@ -73,6 +76,7 @@ def test_report_aggregates_episode_logs_and_traces(tmp_path):
             (videos / f"eval_episode_{i}.mp4").write_bytes(f"{goal}{i}".encode())
     row = method_success(tr, "vital")
     assert row["n"] == 8 and row["overall"] == 50.0 and row["visual"] == 75.0 and row["contact"] == 62.5
+    assert row["grasped"] == 75.0  # episodes that held the object for at least one step
     assert row["overall_se"] == pytest.approx(binomial_se(4, 8)) == pytest.approx(17.68, abs=0.01)
     assert method_runtime(tr, "vital")["total"] == 20.0
     assert method_success(tr, "base") is None
