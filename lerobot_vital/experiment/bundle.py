@@ -8,6 +8,7 @@ parameters on loading, so only the storage changes.
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 from pathlib import Path
@@ -43,6 +44,16 @@ def cast_safetensors(directory: str | Path, dtype: str) -> int:
         save_file(tensors, str(tmp), metadata=metadata)
         os.replace(tmp, path)
     return cast
+
+
+def _drop_source_paths(bundle: Path) -> None:
+    """Clear ``pretrained_path`` in the parts' configs: a resumed ``lerobot-train`` records the local
+    checkpoint it resumed from, which means nothing on another machine."""
+    for config in bundle.glob("*/config.json"):
+        data = json.loads(config.read_text())
+        if data.get("pretrained_path") is not None:
+            data["pretrained_path"] = None
+            config.write_text(json.dumps(data, indent=4) + "\n")
 
 
 def write_bundle(
@@ -90,6 +101,7 @@ def write_bundle(
     if tmp.exists():
         shutil.rmtree(tmp)
     policy.save_pretrained(tmp)
+    _drop_source_paths(tmp)
     if dtype != "float32":
         cast_safetensors(tmp, dtype)
     if output_dir.exists():

@@ -59,7 +59,13 @@ def test_report_aggregates_episode_logs_and_traces(tmp_path):
         Path(f"{out}.episodes.jsonl").write_text(
             "".join(
                 json.dumps(
-                    {"visual_success": v, "contact_success": c, "is_success": v and c, "grasped_steps": 3 * v}
+                    {
+                        "visual_success": v,
+                        "contact_success": c,
+                        "is_success": v and c,
+                        "grasped_steps": 3 * v,
+                        "progress": 0.5 * c,
+                    }
                 )
                 + "\n"
                 for v, c in rows
@@ -76,6 +82,7 @@ def test_report_aggregates_episode_logs_and_traces(tmp_path):
             (videos / f"eval_episode_{i}.mp4").write_bytes(f"{goal}{i}".encode())
     row = method_success(tr, "vital")
     assert row["n"] == 8 and row["overall"] == 50.0 and row["visual"] == 75.0 and row["contact"] == 62.5
+    assert row["progress"] == pytest.approx(31.25)  # mean final progress, %
     assert row["grasped"] == 75.0  # episodes that held the object for at least one step
     assert row["overall_se"] == pytest.approx(binomial_se(4, 8)) == pytest.approx(17.68, abs=0.01)
     assert method_runtime(tr, "vital")["total"] == 20.0

@@ -178,3 +178,20 @@ def test_bundle_stores_float16_and_loads_the_same_policy(components, tmp_path):
     with pytest.raises(FileNotFoundError, match="world_model_path"):
         write_bundle(bundle, **{**_parts(components), "world_model_path": tmp_path / "nowhere"})
     assert (bundle / "config.json").is_file()
+
+
+def test_bundle_drops_the_local_checkpoint_path_a_resumed_run_records(components, tmp_path):
+    import shutil
+
+    from lerobot_vital.experiment.bundle import write_bundle
+
+    root, base = components
+    resumed = tmp_path / "resumed_base"
+    shutil.copytree(base, resumed)
+    cfg = json.loads((resumed / "config.json").read_text())
+    (resumed / "config.json").write_text(
+        json.dumps({**cfg, "pretrained_path": "/somewhere/checkpoints/last"})
+    )
+    bundle = write_bundle(tmp_path / "bundle", **{**_parts(components), "base_policy_path": resumed})
+    assert json.loads((bundle / "base_policy" / "config.json").read_text())["pretrained_path"] is None
+    assert "/somewhere" not in "".join(p.read_text() for p in bundle.rglob("*.json"))
