@@ -139,9 +139,7 @@ def sliding_window_image_metrics(
     for method, values in acc.items():
         out[method] = {k: float(np.mean(v)) for k, v in sorted(values.items())}
         # standard error over windows (the windows are the same for every model: compare paired)
-        out[method] |= {
-            f"{k}_se": float(np.std(v, ddof=1) / np.sqrt(len(v))) for k, v in values.items() if len(v) > 1
-        }
+        out[method] |= {f"{k}_se": standard_error(v) for k, v in values.items() if len(v) > 1}
         for key in model.camera_keys:
             if not lpips.available:
                 out[method][f"{key}/lpips"] = None
@@ -152,6 +150,12 @@ def sliding_window_image_metrics(
     return out
 
 
+def standard_error(values) -> float:
+    """Standard error of the mean of ``values`` (sample standard deviation over sqrt(n), n >= 2)."""
+    v = np.asarray(values, np.float64)
+    return float(v.std(ddof=1) / np.sqrt(len(v)))
+
+
 def paired_differences(a: dict[str, list[float]], b: dict[str, list[float]]) -> dict[str, dict[str, float]]:
     """Mean and standard error of ``a - b`` per metric over the same windows (two models evaluated with the
     same episodes, ``max_windows`` and seed); metrics whose window counts differ are skipped."""
@@ -160,7 +164,7 @@ def paired_differences(a: dict[str, list[float]], b: dict[str, list[float]]) -> 
         if len(a[name]) != len(b[name]) or len(a[name]) < 2:
             continue
         d = np.asarray(a[name], np.float64) - np.asarray(b[name], np.float64)
-        out[name] = {"mean": float(d.mean()), "se": float(d.std(ddof=1) / np.sqrt(len(d))), "n": len(d)}
+        out[name] = {"mean": float(d.mean()), "se": standard_error(d), "n": len(d)}
     return out
 
 
