@@ -159,16 +159,21 @@ def _worker_init(cfg: RecordSimConfig) -> None:
     _WORKER["cfg"] = cfg
     _WORKER["env"] = VitalSimEnv(cfg.task, cfg.goal, cfg.image_size, cfg.episode_length)
     if cfg.policy_path is not None:
-        _WORKER["policy"] = _load_policy(cfg.policy_path, cfg.policy_device)
+        _WORKER["policy"] = load_policy(cfg.policy_path, cfg.policy_device)
 
 
-def _load_policy(path: str, device: str):
-    """(policy, preprocessor, postprocessor) of a pretrained LeRobot policy directory."""
+def load_policy(path: str, device: str, **overrides):
+    """(policy, preprocessor, postprocessor) of a pretrained LeRobot policy directory; ``overrides`` set
+    config fields (e.g. ``mode="vital"`` for a steered policy)."""
     from lerobot.configs.policies import PreTrainedConfig
     from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 
     config = PreTrainedConfig.from_pretrained(path)
     config.device = device
+    for key, value in overrides.items():
+        if not hasattr(config, key):
+            raise ValueError(f"policy config of {path} has no field {key!r}")
+        setattr(config, key, value)
     policy = get_policy_class(config.type).from_pretrained(path, config=config)
     policy.eval()
     pre, post = make_pre_post_processors(
@@ -179,11 +184,10 @@ def _load_policy(path: str, device: str):
     return policy, pre, post
 
 
-def _policy_action(observation: dict, instruction: str) -> np.ndarray:
-    import torch
+def observation_batch(observation: dict, instruction: str) -> dict:
+    """A LeRobot policy batch (before the preprocessor) from one VitalSimEnv observation."""
     from lerobot.envs.utils import preprocess_observation
 
-    policy, pre, post = _WORKER["policy"]
     batch = preprocess_observation(
         {
             "pixels": {k: v[None] for k, v in observation["pixels"].items()},
@@ -191,8 +195,15 @@ def _policy_action(observation: dict, instruction: str) -> np.ndarray:
         }
     )
     batch["task"] = [instruction]
+    return batch
+
+
+def _policy_action(observation: dict, instruction: str) -> np.ndarray:
+    import torch
+
+    policy, pre, post = _WORKER["policy"]
     with torch.inference_mode():
-        action = post(policy.select_action(pre(batch)))
+        action = post(policy.select_action(pre(observation_batch(observation, instruction))))
     return action.squeeze(0).cpu().numpy().astype(np.float32)
 
 

@@ -42,6 +42,8 @@ class SteeringResult:
     visual_scores: Tensor | None = None  # (B, N) in [0, 1]
     tactile_rewards: Tensor | None = None  # (B, N) cosines at horizon h
     edit_rewards: list[float] = field(default_factory=list)  # tactile reward of x0 at each guided step
+    anchor: Tensor | None = None  # (B, T, A) the chosen candidate's whole horizon, before any edit
+    candidates: Tensor | None = None  # (B * N, T, A) every sampled candidate's whole horizon
     timing_ms: dict[str, float] = field(default_factory=dict)
 
     def best_visual(self) -> list[float | None]:
@@ -235,23 +237,49 @@ class Steerer:
             chosen=best.tolist(),
             visual_scores=visual_scores,
             tactile_rewards=tactile_scores,
+            anchor=anchor,
+            candidates=first,
         )
         if mode == "vital":
             with timer.stage("tactile_verification"):
-                edit_noise = torch.randn(
-                    anchor.shape,
-                    generator=generator,
-                    dtype=anchor.dtype,
-                    device=generator.device if generator is not None else anchor.device,
-                ).to(anchor.device)
-                edited, rewards = edit_actions(
-                    self.scheduler,
-                    self._unet_fn(global_cond),
-                    anchor,
-                    self.edit_steps,
-                    edit_noise,
-                    self._tactile_reward_fn(latents, tactile_texts),
-                    self.guidance_scale,
-                )
+                edited, rewards = self._edit(anchor, global_cond, latents, tactile_texts, generator)
             result.actions, result.edit_rewards = sel(edited), rewards
         return result
+
+    def _edit(
+        self, anchor, global_cond, latents, tactile_texts, generator, edit_steps=None, guidance_scale=None
+    ):
+        noise = torch.randn(
+            anchor.shape,
+            generator=generator,
+            dtype=anchor.dtype,
+            device=generator.device if generator is not None else anchor.device,
+        ).to(anchor.device)
+        return edit_actions(
+            self.scheduler,
+            self._unet_fn(global_cond),
+            anchor,
+            self.edit_steps if edit_steps is None else edit_steps,
+            noise,
+            self._tactile_reward_fn(latents, tactile_texts),
+            self.guidance_scale if guidance_scale is None else guidance_scale,
+        )
+
+    @torch.no_grad()
+    def edit(
+        self,
+        anchor: Tensor,
+        history: dict[str, Tensor],
+        raw_observation: dict[str, Tensor],
+        tactile_texts: Sequence[str],
+        generator: torch.Generator | None = None,
+        edit_steps: int | None = None,
+        guidance_scale: float | None = None,
+    ) -> tuple[Tensor, list[float]]:
+        """The tactile stage alone: edit ``anchor`` (B, T, A) for the observation, with this steerer's K and
+        lambda unless given. Returns the edited horizon (B, T, A) and the per-step edit rewards."""
+        if self.world_model is None or self.tactile_verifier is None:
+            raise ValueError("Steerer.edit needs a world model and a tactile verifier")
+        latents = self.world_model.encode(raw_observation)
+        global_cond = self.sampler.global_cond(history)
+        return self._edit(anchor, global_cond, latents, tactile_texts, generator, edit_steps, guidance_scale)

@@ -5,6 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -195,3 +196,45 @@ def test_bundle_drops_the_local_checkpoint_path_a_resumed_run_records(components
     bundle = write_bundle(tmp_path / "bundle", **{**_parts(components), "base_policy_path": resumed})
     assert json.loads((bundle / "base_policy" / "config.json").read_text())["pretrained_path"] is None
     assert "/somewhere" not in "".join(p.read_text() for p in bundle.rglob("*.json"))
+
+
+def test_steered_episode_exposes_each_steering_step_and_its_edit(components, tmp_path):
+    from lerobot_vital.envs.branching import run_branch
+    from lerobot_vital.envs.vital_sim_env import VitalSimEnv
+    from lerobot_vital.experiment.bundle import write_bundle
+    from lerobot_vital.experiment.diagnostics import (
+        load_steered,
+        policy_image_size,
+        run_steered_episode,
+        to_raw_actions,
+    )
+
+    bundle = write_bundle(tmp_path / "bundle", num_candidates=3, **_parts(components))
+    policy, pre, post = load_steered(str(bundle), "vital")
+    assert policy_image_size(policy) == SIZE
+    env = VitalSimEnv("wipe", "orange", SIZE, episode_length=16)
+    calls = []
+    prefix, info = run_steered_episode(
+        env, policy, pre, post, 7, "orange", lambda p, last: calls.append((p, last))
+    )
+    assert len(prefix) == 16 and [len(p) for p, _ in calls] == [0, 8]  # one call per chunk of 8
+    p0, last = calls[0]
+    result = last["result"]
+    assert result.candidates.shape[0] == 3
+    assert result.anchor.shape == (1, *result.candidates.shape[1:])
+    assert torch.equal(result.anchor[0], result.candidates[result.chosen[0]])
+    # The executed chunk is the edited anchor, and the tactile stage alone reproduces it from the same noise.
+    texts = [p.tactile for p in last["phases"]]
+    args = (result.anchor, last["history"], last["raw_observation"], texts)
+    same, _ = policy.steerer.edit(*args, torch.Generator().manual_seed(1))
+    again, rewards = policy.steerer.edit(*args, torch.Generator().manual_seed(1))
+    assert torch.equal(same, again) and len(rewards) == policy.config.edit_steps
+    unchanged, none = policy.steerer.edit(*args, torch.Generator().manual_seed(1), edit_steps=0)
+    assert torch.equal(unchanged, result.anchor) and none == []
+    executed = to_raw_actions(post, policy.sampler.executed(result.actions))
+    np.testing.assert_allclose(executed, np.stack(prefix[:8]), atol=1e-6)
+    # Branching the recorded prefix replays the episode: its second chunk ends where the episode ended.
+    branch = run_branch(
+        VitalSimEnv("wipe", "orange", SIZE, episode_length=16), 7, "orange", prefix[:8], prefix[8:]
+    )
+    assert branch.infos[-1]["progress"] == info["progress"] and branch.ended

@@ -213,6 +213,8 @@ class VitalSteeredPolicy(PreTrainedPolicy):
         self._actions: deque[Tensor] = deque(maxlen=self.sampler.n_action_steps)
         self._trackers: list[PhaseTracker] | None = None
         self._step = 0
+        #: inputs and result of the latest steering step (history, raw_observation, phases, result)
+        self.last_steering: dict | None = None
         device = next(self.base.parameters()).device
         self.generator = None
         if self.config.seed is not None:
@@ -292,6 +294,7 @@ class VitalSteeredPolicy(PreTrainedPolicy):
             noise=noise,
         )
         self._after_step(result, raw, phases)
+        self.last_steering = {"history": history, "raw_observation": raw, "phases": phases, "result": result}
         return result.actions
 
     def _after_step(self, result: SteeringResult, raw: dict[str, Tensor] | None, phases: list[Phase]) -> None:

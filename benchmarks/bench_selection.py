@@ -1,0 +1,213 @@
+"""How good is visual mode selection? Imagined against real outcomes of every candidate, on the simulator.
+
+Runs a steered policy (default mode ``visual_lookahead``) in the simulated benchmark. At the first
+steering steps of each episode, every one of the N candidates is executed for real from the same state
+(the env is rebuilt by a seeded reset and a replay of the executed prefix): its first chunk, then a chunk
+the base policy samples on the real observations it led to, i.e. what the world model imagined over
+H = 2 chunks. The real final front frame is scored by the same visual verifier, and the real outcome is
+read off the simulator (goal progress, object still held, first board side / hole / cup correct).
+
+Reported per steering step and averaged: the rank correlation of imagined and real verifier scores and of
+imagined scores and real progress; the chosen candidate's real outcome against the average candidate
+(what selection gains) and against the candidate with the best real score (the oracle of this verifier).
+Split by whether the object was already held at the step, since grasping and wiping fail differently.
+
+    python benchmarks/bench_selection.py --policy_path=checkpoints/vital_sim/wipe --episodes=8
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from lerobot_vital.envs.branching import execute, replay
+from lerobot_vital.experiment.diagnostics import (
+    load_steered,
+    mean_se,
+    policy_image_size,
+    run_steered_episode,
+    spearman,
+    to_raw_actions,
+)
+from lerobot_vital.scripts.record_sim import observation_batch
+
+OUTCOMES = ("real_score", "progress", "held", "visual_ok")
+
+
+def candidate_outcome(policy, pre, post, env, seed, goal, prefix, chunk, text, gen) -> dict:
+    """Execute one candidate chunk, then one base-policy chunk on the real observations; real outcome."""
+    sampler, camera = policy.sampler, policy.config.verifier_camera
+    _, start = replay(env, seed, goal, prefix)
+    first = execute(env, to_raw_actions(post, chunk), start)
+    branch = first
+    if not first.ended:
+        obs = first.observations[-sampler.n_obs_steps :]
+        batches = [pre(observation_batch(o, env.task_description)) for o in obs]
+        history = {k: torch.stack([b[k] for b in batches], dim=1) for k in sampler.input_keys}
+        with torch.inference_mode():
+            cond = sampler.global_cond(history)
+            second = sampler.sample(cond, sampler.randn(1, gen, cond.device, cond.dtype))
+        branch = execute(env, to_raw_actions(post, sampler.executed(second)), first.infos[-1])
+    last_obs, info = branch.observations[-1], branch.infos[-1]
+    frame = observation_batch(last_obs, env.task_description)[camera]
+    with torch.inference_mode():
+        score = float(policy.visual_verifier.score(frame, text)[0])
+    return {
+        "real_score": score,
+        "progress": float(info["progress"]),
+        "held": float(branch.held[-1]),
+        "visual_ok": float(bool(info["visual_success"])),
+    }
+
+
+def summarise(rows: list[dict]) -> dict:
+    out = {}
+    for subset, keep in (
+        ("all", lambda r: True),
+        ("not_held_at_step", lambda r: not r["held_at_step"]),
+        ("held_at_step", lambda r: r["held_at_step"]),
+    ):
+        sel = [r for r in rows if keep(r)]
+        entry = {"n": len(sel)}
+        for key in ("rho_score", "rho_progress"):
+            entry[key], entry[key + "_se"] = mean_se(r[key] for r in sel)
+        for m in OUTCOMES:
+            for who in ("chosen", "mean", "oracle"):
+                entry[f"{who}_{m}"], entry[f"{who}_{m}_se"] = mean_se(r[who][m] for r in sel)
+            gain = [r["chosen"][m] - r["mean"][m] for r in sel]
+            entry[f"gain_{m}"], entry[f"gain_{m}_se"] = mean_se(gain)
+        entry["imagined_chosen"], entry["imagined_chosen_se"] = mean_se(r["imagined_chosen"] for r in sel)
+        out[subset] = entry
+    return out
+
+
+def print_table(summary: dict, task: str) -> None:
+    print(f"\n{task}: visual selection, imagined vs real over H (mean +- s.e. over steering steps)")
+    head = f"{'subset':>17} | {'n':>3} | {'rho(imag, real score)':>21} | {'rho(imag, progress)':>19}"
+    for m in OUTCOMES:
+        head += f" | {m + ' chosen/mean/oracle':>27}"
+    print(head + f" | {'imagined chosen':>15}")
+    for subset, s in summary.items():
+        if not s["n"]:
+            continue
+        line = (
+            f"{subset:>17} | {s['n']:>3} | {s['rho_score']:+9.2f} +- {s['rho_score_se']:5.2f}    "
+            f"| {s['rho_progress']:+8.2f} +- {s['rho_progress_se']:5.2f}   "
+        )
+        for m in OUTCOMES:
+            line += f" | {s['chosen_' + m]:7.2f} / {s['mean_' + m]:5.2f} / {s['oracle_' + m]:5.2f}    "
+        print(line + f" | {s['imagined_chosen']:15.2f}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--policy_path", default="checkpoints/vital_sim/wipe", help="a vital_steered policy dir")
+    parser.add_argument("--world_model", default=None, help="override the policy's world model")
+    parser.add_argument("--visual_verifier", default=None, help="override the policy's visual verifier")
+    parser.add_argument("--mode", default="visual_lookahead", help="steering mode that runs the episodes")
+    parser.add_argument("--task", default="wipe")
+    parser.add_argument("--episodes", type=int, default=8, help="episodes, goals alternating")
+    parser.add_argument("--seed", type=int, default=200000, help="first env seed (the evaluation uses 100000+)")
+    parser.add_argument("--steps_per_episode", type=int, default=6, help="steering steps measured per episode")
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "selection_wipe.json"))
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+
+    from lerobot_vital.envs.tasks import GOALS
+    from lerobot_vital.envs.vital_sim_env import VitalSimEnv
+
+    overrides = {}
+    if args.world_model:
+        overrides["world_model_path"] = str(Path(args.world_model).resolve())
+    if args.visual_verifier:
+        overrides["visual_verifier_path"] = str(Path(args.visual_verifier).resolve())
+    policy, pre, post = load_steered(args.policy_path, args.mode, **overrides)
+    if args.mode not in ("visual_lookahead", "naive_fusion", "vital"):
+        raise ValueError(f"--mode={args.mode!r}: needs a mode with visual selection")
+    size = policy_image_size(policy)
+    env, branch_env = VitalSimEnv(args.task, "random", size), VitalSimEnv(args.task, "random", size)
+    sampler = policy.sampler
+    n = policy.steerer.num_candidates
+    rows, episodes, start_time = [], [], time.perf_counter()
+
+    for e in range(args.episodes):
+        seed, goal = args.seed + e, GOALS[args.task][e % 2]
+        measured = [0]
+
+        def on_steer(prefix, last, e=e, seed=seed, goal=goal, measured=measured):
+            if measured[0] >= args.steps_per_episode:
+                return
+            measured[0] += 1
+            result, text = last["result"], last["phases"][0].visual
+            gen = torch.Generator().manual_seed(seed * 1000 + len(prefix))
+            held = bool(env.task_logic.grasped)
+            outcomes = []
+            for i in range(n):
+                chunk = sampler.executed(result.candidates[i : i + 1])
+                outcomes.append(
+                    candidate_outcome(policy, pre, post, branch_env, seed, goal, prefix, chunk, text, gen)
+                )
+            imagined = result.visual_scores[0].tolist()
+            real = [o["real_score"] for o in outcomes]
+            chosen, oracle = result.chosen[0], int(np.argmax(real))
+            rows.append(
+                {
+                    "episode": e,
+                    "step": len(prefix),
+                    "held_at_step": held,
+                    "imagined": imagined,
+                    "outcomes": outcomes,
+                    "imagined_chosen": imagined[chosen],
+                    "rho_score": spearman(imagined, real),
+                    "rho_progress": spearman(imagined, [o["progress"] for o in outcomes]),
+                    "chosen": outcomes[chosen],
+                    "oracle": outcomes[oracle],
+                    "mean": {m: float(np.mean([o[m] for o in outcomes])) for m in OUTCOMES},
+                }
+            )
+
+        prefix, info = run_steered_episode(env, policy, pre, post, seed, goal, on_steer)
+        episodes.append(
+            {
+                "seed": seed,
+                "goal": goal,
+                "progress": info["progress"],
+                "visual_success": bool(info["visual_success"]),
+                "steps": len(prefix),
+            }
+        )
+        print(
+            f"episode {e} seed {seed} {goal}: visual {info['visual_success']}, progress {info['progress']:.2f}, "
+            f"{len(rows)} steps measured, {time.perf_counter() - start_time:.0f} s"
+        )
+
+    summary = summarise(rows)
+    print_table(summary, args.task)
+    out = {
+        "machine": f"{platform.machine()} cpu, {args.threads} torch thread(s)",
+        "policy_path": args.policy_path,
+        "world_model": args.world_model,
+        "visual_verifier": args.visual_verifier,
+        "mode": args.mode,
+        "task": args.task,
+        "seeds": [args.seed, args.seed + args.episodes - 1],
+        "num_candidates": n,
+        "episodes": episodes,
+        "summary": summary,
+        "steps": rows,
+        "seconds": time.perf_counter() - start_time,
+    }
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(out, indent=2))
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()

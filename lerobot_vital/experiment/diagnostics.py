@@ -1,0 +1,85 @@
+"""Stage-by-stage diagnostics of steering on the simulated benchmark.
+
+A steered policy runs an episode in :class:`~lerobot_vital.envs.vital_sim_env.VitalSimEnv`; at every
+steering step a callback sees the executed prefix and the policy's ``last_steering`` (its inputs and the
+:class:`~lerobot_vital.steering.steerer.SteeringResult`), and can branch the episode with
+:mod:`lerobot_vital.envs.branching` to measure what the candidates or the edit would really have done.
+The benchmarks ``bench_selection.py`` (visual mode selection) and ``bench_editing.py`` (tactile editing)
+are built on this.
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+from collections.abc import Callable
+
+import numpy as np
+import torch
+
+#: on_steer(prefix (executed raw actions so far), last_steering dict of the policy)
+SteerCallback = Callable[[list[np.ndarray], dict], None]
+
+
+def load_steered(policy_path: str, mode: str = "vital", **overrides):
+    """(policy, preprocessor, postprocessor) of a saved vital_steered policy, on the CPU, in ``mode``."""
+    from lerobot_vital.scripts.record_sim import load_policy
+
+    policy, pre, post = load_policy(policy_path, "cpu", mode=mode, trace_path=None, **overrides)
+    if getattr(policy, "name", None) != "vital_steered":
+        raise ValueError(f"{policy_path}: expected a vital_steered policy, found {type(policy).__name__}")
+    return policy, pre, post
+
+
+def policy_image_size(policy) -> int:
+    """Image size of the steered policy's verifier camera (the env must render at that size)."""
+    return int(policy.base.config.input_features[policy.config.verifier_camera].shape[-1])
+
+
+def to_raw_actions(post, chunk: torch.Tensor) -> np.ndarray:
+    """(1, n, A) normalised actions -> (n, A) env actions through the policy's postprocessor."""
+    return np.stack([post(chunk[:, i]).squeeze(0).cpu().numpy() for i in range(chunk.shape[1])])
+
+
+def run_steered_episode(
+    env, policy, pre, post, seed: int, goal: str, on_steer: SteerCallback | None = None
+) -> tuple[list[np.ndarray], dict]:
+    """Run one episode with ``policy``; call ``on_steer`` before the first action of every new chunk.
+
+    Returns the executed raw actions and the final info.
+    """
+    from lerobot_vital.scripts.record_sim import observation_batch
+
+    obs, info = env.reset(seed=seed, options={"goal": goal})
+    policy.reset()
+    prefix: list[np.ndarray] = []
+    while True:
+        policy.last_steering = None
+        with torch.inference_mode():
+            action = post(policy.select_action(pre(observation_batch(obs, env.task_description))))
+        if policy.last_steering is not None and on_steer is not None:
+            on_steer(list(prefix), policy.last_steering)
+        action = action.squeeze(0).cpu().numpy()
+        prefix.append(action)
+        obs, _, terminated, truncated, info = env.step(action)
+        if terminated or truncated:
+            return prefix, info
+
+
+def mean_se(values) -> tuple[float, float]:
+    """Mean and standard error of the mean (nan where undefined)."""
+    values = [float(v) for v in values if v is not None and not math.isnan(float(v))]
+    if not values:
+        return float("nan"), float("nan")
+    m = statistics.fmean(values)
+    return m, (statistics.stdev(values) / math.sqrt(len(values)) if len(values) > 1 else float("nan"))
+
+
+def spearman(a, b) -> float:
+    """Spearman rank correlation of two equal-length sequences (nan if either is constant)."""
+    from scipy.stats import spearmanr
+
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    if np.ptp(a) == 0 or np.ptp(b) == 0:
+        return float("nan")
+    return float(spearmanr(a, b).statistic)
