@@ -37,6 +37,10 @@ CONTACT_STATE_NAMES: tuple[str, ...] = (
     "holding",
 )
 
+#: states that only occur once the robot acts on a goal region (the board, the fixture's holes, a cup): an
+#: episode that never shows one did not go to any goal, whatever its visual-success label says.
+GOAL_REGION_STATES: tuple[str, ...] = ("light", "firm", "excessive", "aligned", "jammed", "squeezing")
+
 CONTACT_DESCRIPTIONS: dict[str, tuple[str, ...]] = {
     "no_contact": ("no contact", "the gel is not touching anything", "the fingertip is in free air"),
     "light": (

@@ -17,7 +17,9 @@ from tqdm import tqdm
 
 from lerobot_vital.verifiers.contact_states import (
     CONTACT_DESCRIPTIONS,
+    GOAL_REGION_STATES,
     PHRASE_RELEVANCE,
+    contact_state_names,
     validate_tables,
 )
 from lerobot_vital.verifiers.data import Episode
@@ -176,6 +178,14 @@ class ProgressSamples:
         return int(self.targets.shape[0])
 
 
+def _acted_on_a_goal_region(episode: Episode) -> bool:
+    if episode.contact_state is None:
+        return True  # no per-frame labels: trust visual_success alone
+    names = contact_state_names()
+    region = [i for i, n in enumerate(names) if n in GOAL_REGION_STATES]
+    return bool(torch.isin(episode.contact_state, torch.tensor(region)).any())
+
+
 def episode_progress_targets(
     episode: Episode,
     direction_weight: float = 0.6,
@@ -186,7 +196,9 @@ def episode_progress_targets(
     A stage's target is its share of ``label.progress`` (stages split the episode's progress evenly). For a
     goal with rivals (``GOAL_GROUPS``) the episode's ``visual_success`` label adds goal direction: the region
     the robot went to (the commanded goal if visual_success, else its rival) gets a target that ramps up to
-    ``direction_weight`` over the first ``ramp_fraction`` of the episode, the other gets 0.
+    ``direction_weight`` over the first ``ramp_fraction`` of the episode, the other gets 0. A failed episode
+    that never acted on any goal region (no frame in a ``GOAL_REGION_STATES`` state, e.g. a rollout that
+    dropped the eraser) went to neither: every goal's target is its progress alone.
     """
     if episode.progress is None:
         raise KeyError(f"episode {episode.index} has no 'label.progress' feature")
@@ -203,8 +215,10 @@ def episode_progress_targets(
             if bool(vs):
                 target = torch.maximum(target, went)
                 out.extend((r, torch.zeros(t_len)) for r in rivals)
-            else:
+            elif _acted_on_a_goal_region(episode):
                 out.extend((r, went) for r in rivals)
+            else:
+                out.extend((r, torch.zeros(t_len)) for r in rivals)
         out.append((text, target))
     return out
 

@@ -1,3 +1,4 @@
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -171,3 +172,14 @@ def test_multi_phase_instructions_have_their_rival_goal():
     assert rival_instructions("cook") == []
     eps = [Episode(0, yellow, {}, torch.zeros(2, 8), torch.zeros(2, 7), labels={"visual_success": True})]
     assert [r.task for r in eval_verifiers.rival_episodes(eps, "visual_success")] == [blue]
+
+
+def test_a_failed_episode_that_never_reached_a_goal_region_is_no_rival_progress(toy_dataset_root):
+    episodes = load_episodes(toy_dataset_root, show_progress=False)
+    wrong = next(e for e in episodes if not e.labels["visual_success"])
+    dropped = dataclasses.replace(wrong, contact_state=torch.zeros_like(wrong.contact_state))  # never touched
+    targets = dict(episode_progress_targets(dropped))
+    assert set(targets) == {"wipe the orange marks", "wipe the black marks"}
+    assert all(t.abs().sum() == 0 for t in targets.values())  # went to neither goal, erased nothing
+    touched = dict(episode_progress_targets(wrong))
+    assert max(float(t.max()) for t in touched.values()) > 0.5  # the one that reached the rival keeps its ramp
