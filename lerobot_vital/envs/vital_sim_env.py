@@ -97,6 +97,7 @@ class VitalSimEnv(gym.Env):
         self._arm_qpos = [m.joint(n).qposadr[0] for n in ("ee_x", "ee_y", "ee_z", "ee_yaw")]
         self._finger_qpos = [m.joint(n).qposadr[0] for n in ("finger_left", "finger_right")]
         self._substeps = scene.SUBSTEPS // FORCE_SAMPLES
+        self._tangent_rows = np.array([1, 2])  # efc rows of a contact's two tangential forces
 
         s = image_size
         image = spaces.Box(0, 255, (s, s, 3), np.uint8)
@@ -231,41 +232,50 @@ class VitalSimEnv(gym.Env):
         """
         m, d = self.model, self.data
         gel, left = self._gel_id, self._left_id
-        gel_force, gel_tangential = 0.0, np.zeros(3)
-        gel_others, left_others = [], []
-        pair_force = dict.fromkeys(self._pairs, 0.0)
+        # Per sample only copy the contact arrays out; everything else is one vectorised pass at the end.
+        geoms, normal, tangential, frames = [], [], [], []
         for _ in range(FORCE_SAMPLES):
             mujoco.mj_step(m, d, nstep=self._substeps)
             if d.ncon == 0:
                 continue
-            contacts = d.contact
-            geom = contacts.geom  # (ncon, 2)
+            contacts, efc = d.contact, d.efc_force
             adr = contacts.efc_address  # (ncon,), -1 for excluded contacts
-            fn = np.where(adr >= 0, d.efc_force[adr], 0.0)  # (ncon,) normal forces
-            g0, g1 = geom[:, 0], geom[:, 1]
-            on_gel = (g0 == gel) | (g1 == gel)
-            if on_gel.any():
-                idx = np.flatnonzero(on_gel & (adr >= 0))
-                frame = contacts.frame[idx].reshape(-1, 3, 3)  # rows: normal, tangent 1, tangent 2
-                ft = d.efc_force[adr[idx, None] + np.array([1, 2])]  # (k, 2)
-                sign = np.where(g1[idx] == gel, 1.0, -1.0)  # the frame gives the force on geom 2
-                gel_tangential += np.einsum("k,kj,kjd->d", sign, ft, frame[:, 1:])
-                gel_force += float(fn[idx].sum())
-                gel_others.append(np.where(g0[on_gel] == gel, g1[on_gel], g0[on_gel]))
-            on_left = (g0 == left) | (g1 == left)
-            if on_left.any():
-                left_others.append(np.where(g0[on_left] == left, g1[on_left], g0[on_left]))
-            for name, (in_a, in_b) in self._pairs.items():
-                hit = (in_a[g0] & in_b[g1]) | (in_a[g1] & in_b[g0])
-                if hit.any():
-                    pair_force[name] += float(fn[hit].sum())
-        shear = gel_tangential @ d.xmat[self._gel_body].reshape(3, 3)  # gel frame: x = u, z = v
+            valid = np.flatnonzero(adr >= 0)
+            fn, ft = np.zeros(len(adr)), np.zeros((len(adr), 2))
+            fn[valid] = efc[adr[valid]]
+            ft[valid] = efc[adr[valid, None] + self._tangent_rows]
+            geoms.append(contacts.geom.copy())  # views into the contact buffer the next step rewrites
+            normal.append(fn)
+            tangential.append(ft)
+            frames.append(contacts.frame.copy())
+        pair_force = dict.fromkeys(self._pairs, 0.0)
+        if not geoms:
+            return ContactSummary(pair_force=pair_force)
+        geom = np.concatenate(geoms)
+        g0, g1 = geom[:, 0], geom[:, 1]
+        fn = np.concatenate(normal)
+        on_gel = (g0 == gel) | (g1 == gel)
+        gel_force, shear, gel_geoms = 0.0, np.zeros(2), set()
+        if on_gel.any():
+            frame = np.concatenate(frames)[on_gel].reshape(-1, 3, 3)  # rows: normal, tangent 1, tangent 2
+            ft = np.concatenate(tangential)[on_gel]  # (k, 2)
+            sign = np.where(g1[on_gel] == gel, 1.0, -1.0)  # the frame gives the force on geom 2
+            world = ((sign[:, None] * ft)[:, :, None] * frame[:, 1:]).sum(axis=(0, 1))
+            rotated = world @ d.xmat[self._gel_body].reshape(3, 3)  # gel frame: x = u, z = v
+            gel_force = float(fn[on_gel].sum()) / FORCE_SAMPLES
+            shear = np.array([rotated[0], rotated[2]]) / FORCE_SAMPLES
+            gel_geoms = set(np.where(g0[on_gel] == gel, g1[on_gel], g0[on_gel]).tolist())
+        on_left = (g0 == left) | (g1 == left)
+        left_geoms = set(np.where(g0[on_left] == left, g1[on_left], g0[on_left]).tolist())
+        for name, (in_a, in_b) in self._pairs.items():
+            hit = (in_a[g0] & in_b[g1]) | (in_a[g1] & in_b[g0])
+            pair_force[name] = float(fn[hit].sum()) / FORCE_SAMPLES
         return ContactSummary(
-            gel_force=gel_force / FORCE_SAMPLES,
-            gel_shear=np.array([shear[0], shear[2]]) / FORCE_SAMPLES,
-            gel_geoms=set(np.concatenate(gel_others).tolist()) if gel_others else set(),
-            left_geoms=set(np.concatenate(left_others).tolist()) if left_others else set(),
-            pair_force={k: v / FORCE_SAMPLES for k, v in pair_force.items()},
+            gel_force=gel_force,
+            gel_shear=shear,
+            gel_geoms=gel_geoms,
+            left_geoms=left_geoms,
+            pair_force=pair_force,
         )
 
     def _render_images(self) -> dict[str, np.ndarray]:
