@@ -56,6 +56,9 @@ def method_success(tr: TaskRun, method: str) -> dict | None:
     if all("grasped_steps" in e for e in episodes):  # episode logs written since grasps are counted
         k = sum(e["grasped_steps"] > 0 for e in episodes)
         row["grasped"], row["grasped_se"] = 100.0 * k / n, binomial_se(k, n)
+        if all("steps" in e for e in episodes):  # held for at least half of the episode's steps
+            k = sum(2 * e["grasped_steps"] >= e["steps"] for e in episodes)
+            row["held"], row["held_se"] = 100.0 * k / n, binomial_se(k, n)
     return row
 
 
@@ -110,12 +113,13 @@ def copy_videos(cfg: ExperimentConfig, results: Path, per_goal: int = 1) -> dict
 
 def _success_table(data: dict) -> list[str]:
     lines = [
-        "| task | method | overall | visual | contact | grasped the object | mean final progress | n |",
-        "|---|---|---|---|---|---|---|---|",
+        "| task | method | overall | visual | contact | grasped the object | held it >= half the episode "
+        "| mean final progress | n |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for task, d in data["tasks"].items():
         for m, r in d["success"].items():
-            keys = ("overall", "visual", "contact", "grasped")
+            keys = ("overall", "visual", "contact", "grasped", "held")
             cells = [f"{r[k]:.0f} ± {r[k + '_se']:.0f}" if k in r else "n/a" for k in keys]
             cells.append(f"{r['progress']:.1f}" if "progress" in r else "n/a")
             lines.append(f"| {task} | {m} | " + " | ".join(cells) + f" | {r['n']} |")
