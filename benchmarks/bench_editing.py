@@ -18,8 +18,6 @@ object is still held at the end, and how far the edit moved the executed actions
 from __future__ import annotations
 
 import argparse
-import json
-import platform
 import time
 from pathlib import Path
 
@@ -27,11 +25,15 @@ import torch
 
 from lerobot_vital.envs.branching import TARGET_CONTACT_STATE, main_contact_force, run_branch
 from lerobot_vital.experiment.diagnostics import (
+    add_common_arguments,
+    component_overrides,
     load_steered,
     mean_se,
     policy_image_size,
+    results_header,
     run_steered_episode,
     to_raw_actions,
+    write_results,
 )
 
 METRICS = ("force", "target_frac", "d_progress", "held", "dz", "dxy")
@@ -93,19 +95,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument(
-        "--policy_path", default="checkpoints/vital_sim/wipe", help="a vital_steered policy dir"
-    )
-    parser.add_argument("--world_model", default=None, help="override the policy's world model")
-    parser.add_argument("--tactile_verifier", default=None, help="override the policy's tactile verifier")
-    parser.add_argument("--task", default="wipe")
-    parser.add_argument("--episodes", type=int, default=6, help="episodes, goals alternating")
-    parser.add_argument(
-        "--seed", type=int, default=200000, help="first env seed (the evaluation uses 100000+)"
-    )
+    add_common_arguments(parser, str(Path(__file__).parent / "results" / "editing_wipe.json"), episodes=6)
     parser.add_argument("--variants", default="anchor,4:0,4:10,2:10,8:10")
-    parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "editing_wipe.json"))
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     variants = [v.strip() for v in args.variants.split(",") if v.strip()]
@@ -114,11 +105,7 @@ def main() -> None:
     from lerobot_vital.envs.tasks import GOALS
     from lerobot_vital.envs.vital_sim_env import VitalSimEnv
 
-    overrides = {}
-    if args.world_model:
-        overrides["world_model_path"] = str(Path(args.world_model).resolve())
-    if args.tactile_verifier:
-        overrides["tactile_verifier_path"] = str(Path(args.tactile_verifier).resolve())
+    overrides = component_overrides(args.world_model, args.visual_verifier, args.tactile_verifier)
     policy, pre, post = load_steered(args.policy_path, "vital", **overrides)
     size = policy_image_size(policy)
     env, branch_env = VitalSimEnv(args.task, "random", size), VitalSimEnv(args.task, "random", size)
@@ -172,11 +159,7 @@ def main() -> None:
     summary = summarise(rows, variants)
     print_table(summary, variants, args.task, target)
     out = {
-        "machine": f"{platform.machine()} cpu, {args.threads} torch thread(s)",
-        "policy_path": args.policy_path,
-        "world_model": args.world_model,
-        "task": args.task,
-        "seeds": [args.seed, args.seed + args.episodes - 1],
+        **results_header(args, time.perf_counter() - start_time),
         "variants": variants,
         "configured": {
             "edit_steps": policy.config.edit_steps,
@@ -185,11 +168,8 @@ def main() -> None:
         "episodes": episodes,
         "summary": summary,
         "steps": rows,
-        "seconds": time.perf_counter() - start_time,
     }
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(out, indent=2))
-    print(f"wrote {args.out}")
+    write_results(args.out, out)
 
 
 if __name__ == "__main__":

@@ -18,8 +18,6 @@ Split by whether the object was already held at the step, since grasping and wip
 from __future__ import annotations
 
 import argparse
-import json
-import platform
 import time
 from pathlib import Path
 
@@ -28,12 +26,16 @@ import torch
 
 from lerobot_vital.envs.branching import execute, replay
 from lerobot_vital.experiment.diagnostics import (
+    add_common_arguments,
+    component_overrides,
     load_steered,
     mean_se,
     policy_image_size,
+    results_header,
     run_steered_episode,
     spearman,
     to_raw_actions,
+    write_results,
 )
 from lerobot_vital.scripts.record_sim import observation_batch
 
@@ -106,28 +108,21 @@ def print_table(summary: dict, task: str) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--policy_path", default="checkpoints/vital_sim/wipe", help="a vital_steered policy dir")
-    parser.add_argument("--world_model", default=None, help="override the policy's world model")
-    parser.add_argument("--visual_verifier", default=None, help="override the policy's visual verifier")
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    add_common_arguments(parser, str(Path(__file__).parent / "results" / "selection_wipe.json"), episodes=8)
     parser.add_argument("--mode", default="visual_lookahead", help="steering mode that runs the episodes")
-    parser.add_argument("--task", default="wipe")
-    parser.add_argument("--episodes", type=int, default=8, help="episodes, goals alternating")
-    parser.add_argument("--seed", type=int, default=200000, help="first env seed (the evaluation uses 100000+)")
-    parser.add_argument("--steps_per_episode", type=int, default=6, help="steering steps measured per episode")
-    parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "selection_wipe.json"))
+    parser.add_argument(
+        "--steps_per_episode", type=int, default=6, help="steering steps measured per episode"
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
     from lerobot_vital.envs.tasks import GOALS
     from lerobot_vital.envs.vital_sim_env import VitalSimEnv
 
-    overrides = {}
-    if args.world_model:
-        overrides["world_model_path"] = str(Path(args.world_model).resolve())
-    if args.visual_verifier:
-        overrides["visual_verifier_path"] = str(Path(args.visual_verifier).resolve())
+    overrides = component_overrides(args.world_model, args.visual_verifier, args.tactile_verifier)
     policy, pre, post = load_steered(args.policy_path, args.mode, **overrides)
     if args.mode not in ("visual_lookahead", "naive_fusion", "vital"):
         raise ValueError(f"--mode={args.mode!r}: needs a mode with visual selection")
@@ -191,22 +186,14 @@ def main() -> None:
     summary = summarise(rows)
     print_table(summary, args.task)
     out = {
-        "machine": f"{platform.machine()} cpu, {args.threads} torch thread(s)",
-        "policy_path": args.policy_path,
-        "world_model": args.world_model,
-        "visual_verifier": args.visual_verifier,
+        **results_header(args, time.perf_counter() - start_time),
         "mode": args.mode,
-        "task": args.task,
-        "seeds": [args.seed, args.seed + args.episodes - 1],
         "num_candidates": n,
         "episodes": episodes,
         "summary": summary,
         "steps": rows,
-        "seconds": time.perf_counter() - start_time,
     }
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(out, indent=2))
-    print(f"wrote {args.out}")
+    write_results(args.out, out)
 
 
 if __name__ == "__main__":

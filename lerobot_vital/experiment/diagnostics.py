@@ -10,9 +10,11 @@ are built on this.
 
 from __future__ import annotations
 
+import json
 import math
 import statistics
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -83,3 +85,55 @@ def spearman(a, b) -> float:
     if np.ptp(a) == 0 or np.ptp(b) == 0:
         return float("nan")
     return float(spearmanr(a, b).statistic)
+
+
+def component_overrides(
+    world_model: str | None = None, visual_verifier: str | None = None, tactile_verifier: str | None = None
+) -> dict[str, str]:
+    """Policy-config overrides that swap a steered policy's world model or verifiers (absolute paths)."""
+    given = {
+        "world_model_path": world_model,
+        "visual_verifier_path": visual_verifier,
+        "tactile_verifier_path": tactile_verifier,
+    }
+    return {k: str(Path(v).resolve()) for k, v in given.items() if v}
+
+
+def write_results(path: str, results: dict) -> None:
+    """Write a benchmark's JSON (creating its folder) and say where."""
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    Path(path).write_text(json.dumps(results, indent=2))
+    print(f"wrote {path}")
+
+
+def add_common_arguments(parser, default_out: str, episodes: int) -> None:
+    """The arguments every branch-and-compare benchmark takes."""
+    parser.add_argument(
+        "--policy_path", default="checkpoints/vital_sim/wipe", help="a vital_steered policy dir"
+    )
+    parser.add_argument("--world_model", default=None, help="override the policy's world model")
+    parser.add_argument("--visual_verifier", default=None, help="override the policy's visual verifier")
+    parser.add_argument("--tactile_verifier", default=None, help="override the policy's tactile verifier")
+    parser.add_argument("--task", default="wipe")
+    parser.add_argument("--episodes", type=int, default=episodes, help="episodes, goals alternating")
+    parser.add_argument(
+        "--seed", type=int, default=200000, help="first env seed (the evaluation uses 100000+)"
+    )
+    parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    parser.add_argument("--out", default=default_out)
+
+
+def results_header(args, seconds: float) -> dict:
+    """The fields every benchmark's JSON starts with: machine, components, task, seeds, duration."""
+    import platform
+
+    return {
+        "machine": f"{platform.machine()} cpu, {args.threads} torch thread(s)",
+        "policy_path": args.policy_path,
+        "world_model": args.world_model,
+        "visual_verifier": args.visual_verifier,
+        "tactile_verifier": args.tactile_verifier,
+        "task": args.task,
+        "seeds": [args.seed, args.seed + args.episodes - 1],
+        "seconds": seconds,
+    }
