@@ -11,7 +11,7 @@ from lerobot_vital.experiment.report import binomial_se, method_runtime, method_
 ROOT = Path(__file__).parents[2]
 
 
-@pytest.mark.parametrize("name", ["paper", "quickstart", "wipe_bundle"])
+@pytest.mark.parametrize("name", ["paper", "quickstart", "wipe_bundle", "wipe_rollouts"])
 def test_shipped_experiment_configs_parse(name):
     cfg = draccus.parse(
         ExperimentConfig, config_path=str(ROOT / "configs" / "experiment" / f"{name}.yaml"), args=[]
