@@ -30,7 +30,6 @@ from lerobot_vital.experiment.diagnostics import (
     load_steered,
     mean_se,
     policy_image_size,
-    results_header,
     run_steered_episode,
     to_raw_actions,
     write_results,
@@ -158,18 +157,16 @@ def main() -> None:
 
     summary = summarise(rows, variants)
     print_table(summary, variants, args.task, target)
-    out = {
-        **results_header(args, time.perf_counter() - start_time),
-        "variants": variants,
-        "configured": {
-            "edit_steps": policy.config.edit_steps,
-            "guidance_scale": policy.config.guidance_scale,
-        },
-        "episodes": episodes,
-        "summary": summary,
-        "steps": rows,
-    }
-    write_results(args.out, out)
+    configured = {"edit_steps": policy.config.edit_steps, "guidance_scale": policy.config.guidance_scale}
+    write_results(
+        args,
+        time.perf_counter() - start_time,
+        episodes,
+        summary,
+        rows,
+        variants=variants,
+        configured=configured,
+    )
 
 
 if __name__ == "__main__":

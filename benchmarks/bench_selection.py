@@ -31,7 +31,6 @@ from lerobot_vital.experiment.diagnostics import (
     load_steered,
     mean_se,
     policy_image_size,
-    results_header,
     run_steered_episode,
     spearman,
     to_raw_actions,
@@ -185,15 +184,9 @@ def main() -> None:
 
     summary = summarise(rows)
     print_table(summary, args.task)
-    out = {
-        **results_header(args, time.perf_counter() - start_time),
-        "mode": args.mode,
-        "num_candidates": n,
-        "episodes": episodes,
-        "summary": summary,
-        "steps": rows,
-    }
-    write_results(args.out, out)
+    write_results(
+        args, time.perf_counter() - start_time, episodes, summary, rows, mode=args.mode, num_candidates=n
+    )
 
 
 if __name__ == "__main__":

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import math
+import platform
 import statistics
 from collections.abc import Callable
 from pathlib import Path
@@ -99,11 +100,27 @@ def component_overrides(
     return {k: str(Path(v).resolve()) for k, v in given.items() if v}
 
 
-def write_results(path: str, results: dict) -> None:
-    """Write a benchmark's JSON (creating its folder) and say where."""
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    Path(path).write_text(json.dumps(results, indent=2))
-    print(f"wrote {path}")
+def write_results(args, seconds: float, episodes: list, summary: dict, steps: list, **fields) -> dict:
+    """Write a benchmark's JSON to ``args.out`` (machine, components, task, seeds and duration first, then
+    ``fields``, the episodes, the summary and the per-step rows) and say where; returns it."""
+    results = {
+        "machine": f"{platform.machine()} cpu, {args.threads} torch thread(s)",
+        "policy_path": args.policy_path,
+        "world_model": args.world_model,
+        "visual_verifier": args.visual_verifier,
+        "tactile_verifier": args.tactile_verifier,
+        "task": args.task,
+        "seeds": [args.seed, args.seed + args.episodes - 1],
+        "seconds": seconds,
+        **fields,
+        "episodes": episodes,
+        "summary": summary,
+        "steps": steps,
+    }
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(results, indent=2))
+    print(f"wrote {args.out}")
+    return results
 
 
 def add_common_arguments(parser, default_out: str, episodes: int) -> None:
@@ -121,19 +138,3 @@ def add_common_arguments(parser, default_out: str, episodes: int) -> None:
     )
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--out", default=default_out)
-
-
-def results_header(args, seconds: float) -> dict:
-    """The fields every benchmark's JSON starts with: machine, components, task, seeds, duration."""
-    import platform
-
-    return {
-        "machine": f"{platform.machine()} cpu, {args.threads} torch thread(s)",
-        "policy_path": args.policy_path,
-        "world_model": args.world_model,
-        "visual_verifier": args.visual_verifier,
-        "tactile_verifier": args.tactile_verifier,
-        "task": args.task,
-        "seeds": [args.seed, args.seed + args.episodes - 1],
-        "seconds": seconds,
-    }
