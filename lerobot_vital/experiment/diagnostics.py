@@ -71,11 +71,12 @@ def run_steered_episode(
 
 def mean_se(values) -> tuple[float, float]:
     """Mean and standard error of the mean (nan where undefined)."""
+    from lerobot_vital.world_model.evaluation import standard_error
+
     values = [float(v) for v in values if v is not None and not math.isnan(float(v))]
     if not values:
         return float("nan"), float("nan")
-    m = statistics.fmean(values)
-    return m, (statistics.stdev(values) / math.sqrt(len(values)) if len(values) > 1 else float("nan"))
+    return statistics.fmean(values), (standard_error(values) if len(values) > 1 else float("nan"))
 
 
 def spearman(a, b) -> float:
