@@ -2,7 +2,9 @@
 
 Every stage calls the project's (or LeRobot's) own command line, writes into ``<root>/<task>/<stage>``
 and is skipped when its output is complete, so re-running the same command resumes where it stopped and
-never overwrites a finished artifact. Stages, in order:
+never overwrites a finished artifact. World models and verifiers trained on the demonstrations alone
+(``rollout_checkpoints: 0``) go to ``world_model_demos/`` and ``verifiers_demos/``, those trained on demos
+plus rollouts to ``world_model/`` and ``verifiers/``. Stages, in order:
 
 ``demos``        50 mixed-quality expert demonstrations (25 per goal)          lerobot-vital-record-sim
 ``base``         base diffusion policy (vision-only; ``base_vt``: visuo-tactile) lerobot-train
@@ -187,6 +189,11 @@ class TaskRun:
         self.with_rollouts = cfg.rollout_checkpoints > 0 and cfg.rollouts_per_checkpoint > 0
         self.wm_data = self.dir / "wm_data" if self.with_rollouts else self.demos
         self.wm_repo = self.repo("wm_data" if self.with_rollouts else "demos")
+        # models trained on the demonstrations alone live beside those trained on demos + rollouts, so
+        # adding rollouts trains new models instead of resuming (or reusing) the demo-trained ones
+        suffix = "" if self.with_rollouts else "_demos"
+        self.world_models = self.dir / f"world_model{suffix}"
+        self.verifiers = self.dir / f"verifiers{suffix}"
         self.logs = self.dir / "logs"
 
     # --- helpers ----------------------------------------------------------------------------------
@@ -200,14 +207,14 @@ class TaskRun:
         return self.base_dir(variant) / "checkpoints" / "last" / "pretrained_model"
 
     def world_model(self, name: str = "joint") -> Path:
-        return self.dir / "world_model" / name / "pretrained_model"
+        return self.world_models / name / "pretrained_model"
 
     def cache_dir(self, name: str) -> Path:
         """Latent cache of one world-model variant (variants see different camera sets)."""
         return self.wm_data / "vital_cache" / name
 
     def verifier(self, kind: str) -> Path:
-        return self.dir / "verifiers" / kind
+        return self.verifiers / kind
 
     def phase_plan(self) -> Path:
         return REPO_ROOT / "configs" / "phase_plans" / f"{self.task}.yaml"
@@ -340,7 +347,7 @@ class TaskRun:
                 f"--config_path={config}",
                 f"--dataset_root={self.wm_data}",
                 f"--repo_id={self.wm_repo}",
-                f"--output_dir={self.dir / 'world_model' / name}",
+                f"--output_dir={self.world_models / name}",
                 f"--cache.cache_dir={self.cache_dir(name)}",
                 f"--push_to_hub={str(self.cfg.push_to_hub).lower()}",
                 *([f"--hub_repo_id={self.repo('world-model-' + name)}"] if self.cfg.push_to_hub else []),
@@ -367,7 +374,7 @@ class TaskRun:
                 f"--dataset_root={self.wm_data}",
                 f"--repo_id={self.wm_repo}",
                 f"--world_model={self.world_model()}",
-                f"--output_dir={self.dir / 'verifiers'}",
+                f"--output_dir={self.verifiers}",
                 f"--device={self.cfg.device}",
                 *self.cfg.verifier_args,
             ],
@@ -375,7 +382,7 @@ class TaskRun:
         )
 
     def stage_eval_models(self) -> None:
-        wm_eval = self.dir / "world_model" / "eval"
+        wm_eval = self.world_models / "eval"
         for name in ["joint", *[Path(c).stem.removeprefix("sim_") for c in self.cfg.world_model_ablations]]:
             out = wm_eval / name
             if (out / "metrics.json").is_file() or not (self.world_model(name) / "config.json").is_file():
@@ -391,7 +398,7 @@ class TaskRun:
                 ],
                 f"eval_world_model_{name}.log",
             )
-        out = self.dir / "verifiers" / "eval"
+        out = self.verifiers / "eval"
         if not (out / "preference_accuracy.json").is_file():
             self.run(
                 [

@@ -85,10 +85,10 @@ def collect(cfg: ExperimentConfig) -> dict:
         out["tasks"][task] = {
             "success": {m: r for m in METHODS if (r := method_success(tr, m)) is not None},
             "runtime_ms": {m: r for m in METHODS if (r := method_runtime(tr, m)) is not None},
-            "verifiers": _maybe_json(tr.dir / "verifiers" / "eval" / "preference_accuracy.json"),
+            "verifiers": _maybe_json(tr.verifiers / "eval" / "preference_accuracy.json"),
             "world_model": {
                 p.parent.name: json.loads(p.read_text())
-                for p in sorted((tr.dir / "world_model" / "eval").glob("*/metrics.json"))
+                for p in sorted((tr.world_models / "eval").glob("*/metrics.json"))
             },
         }
     return out

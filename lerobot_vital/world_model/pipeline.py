@@ -79,6 +79,39 @@ def cache_root(cfg: TrainWorldModelConfig) -> Path:
     return Path(cfg.cache.cache_dir) if cfg.cache.cache_dir else Path(cfg.dataset_root) / "vital_cache"
 
 
+#: the data a run in ``output_dir`` trains on, written when it starts and checked when it resumes.
+TRAINING_DATA_FILE = "training_data.json"
+
+
+def check_training_data(out: Path, dataset_root: str | Path, frames: FrameCache) -> None:
+    """Refuse to resume (or reuse) a run of ``out`` that trained on other data; record the data of a new one.
+
+    The data is identified by its frame and episode counts, so a moved dataset still resumes. Runs from
+    before this record are checked against their ``train_info.json``.
+    """
+    current = {
+        "dataset_root": str(Path(dataset_root).resolve()),
+        "num_frames": int(frames.num_frames),
+        "num_episodes": int(torch.unique(frames.episode_index).numel()),
+    }
+    marker = out / TRAINING_DATA_FILE
+    previous = None
+    if marker.is_file():
+        previous = json.loads(marker.read_text())
+    elif (out / "train_info.json").is_file():
+        previous = {k: v for k, v in json.loads((out / "train_info.json").read_text()).items() if k in current}
+    if previous is not None:
+        changed = [k for k in ("num_frames", "num_episodes") if k in previous and previous[k] != current[k]]
+        if changed:
+            raise ValueError(
+                f"output_dir={out} holds a world model trained on {previous.get('dataset_root')} "
+                f"({', '.join(f'{k}={previous[k]}' for k in changed)}), but dataset_root={dataset_root} has "
+                f"{', '.join(f'{k}={current[k]}' for k in changed)}: choose a new output_dir to train on this data"
+            )
+    if not marker.is_file():
+        marker.write_text(json.dumps(current, indent=2))
+
+
 def set_stats_from_frames(model: VitalWorldModel, frames: FrameCache, episodes: list[int]) -> None:
     sel = torch.isin(frames.episode_index, torch.tensor(episodes))
     a, s = frames.action[sel], frames.state[sel]
@@ -108,6 +141,8 @@ def run_training(cfg: TrainWorldModelConfig) -> tuple[VitalWorldModel, dict]:
         dataset, root, m.image_keys, m.state_key, m.action_key, m.image_size, cfg.cache, accelerator
     )
     frames = FrameCache(root / FRAMES_DIR)
+    if accelerator.is_main_process:
+        check_training_data(out, cfg.dataset_root, frames)
     train_eps, val_eps = split_episodes(frames.episode_index, cfg.num_val_episodes, cfg.seed)
 
     model = VitalWorldModel(m).to(accelerator.device)

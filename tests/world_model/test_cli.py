@@ -2,7 +2,7 @@ import json
 import sys
 
 import pytest
-from conftest import tiny_config
+from conftest import make_dataset, tiny_config
 
 from lerobot_vital.scripts import eval_world_model
 from lerobot_vital.world_model import load_world_model
@@ -54,3 +54,9 @@ def test_train_then_eval_commands(tiny_dataset, tmp_path, monkeypatch):
     epe = comparison["observation.images.gelsight/flow_epe"]
     assert epe["n"] == 4 and epe["mean"] == pytest.approx(0.0, abs=1e-9)
     assert metrics["model"]["observation.images.gelsight/flow_epe_se"] >= 0
+    # the finished run's output_dir refuses to resume on other data, and keeps its model
+    cfg.dataset_root = str(make_dataset(tmp_path / "other", num_episodes=3).root)
+    cfg.cache.cache_dir = str(tmp_path / "cache_other")
+    with pytest.raises(ValueError, match=r"output_dir=.*num_episodes=4.*num_episodes=3"):
+        run_training(cfg)
+    assert load_world_model(tmp_path / "out" / "pretrained_model").image_keys == model.image_keys
