@@ -99,7 +99,9 @@ def check_training_data(out: Path, dataset_root: str | Path, frames: FrameCache)
     if marker.is_file():
         previous = json.loads(marker.read_text())
     elif (out / "train_info.json").is_file():
-        previous = {k: v for k, v in json.loads((out / "train_info.json").read_text()).items() if k in current}
+        previous = {
+            k: v for k, v in json.loads((out / "train_info.json").read_text()).items() if k in current
+        }
     if previous is not None:
         changed = [k for k in ("num_frames", "num_episodes") if k in previous and previous[k] != current[k]]
         if changed:

@@ -11,7 +11,9 @@ from lerobot_vital.experiment.report import binomial_se, method_runtime, method_
 ROOT = Path(__file__).parents[2]
 
 
-@pytest.mark.parametrize("name", ["paper", "quickstart", "wipe_bundle", "wipe_rollouts", "verifiers_demos"])
+@pytest.mark.parametrize(
+    "name", ["paper", "quickstart", "wipe_bundle", "wipe_rollouts", "verifiers_demos", "cpu"]
+)
 def test_shipped_experiment_configs_parse(name):
     cfg = draccus.parse(
         ExperimentConfig, config_path=str(ROOT / "configs" / "experiment" / f"{name}.yaml"), args=[]
@@ -53,10 +55,17 @@ def test_demo_trained_and_rollout_trained_models_live_apart(tmp_path):
     full = TaskRun(ExperimentConfig(root=str(tmp_path), tasks=["wipe"]), "wipe")
     assert demos.world_model().parent.parent.name == "world_model_demos"
     assert demos.verifier("visual").parent.name == "verifiers_demos"
-    assert full.world_model().parent.parent.name == "world_model" and full.verifier("visual").parent.name == "verifiers"
+    assert (
+        full.world_model().parent.parent.name == "world_model"
+        and full.verifier("visual").parent.name == "verifiers"
+    )
     # each evaluation steers with the models of its own data
-    assert f"--policy.world_model_path={demos.world_model()}" in demos.eval_command("vital", "black", tmp_path)
-    assert f"--policy.tactile_verifier_path={full.verifier('tactile')}" in full.eval_command("vital", "black", tmp_path)
+    assert f"--policy.world_model_path={demos.world_model()}" in demos.eval_command(
+        "vital", "black", tmp_path
+    )
+    assert f"--policy.tactile_verifier_path={full.verifier('tactile')}" in full.eval_command(
+        "vital", "black", tmp_path
+    )
 
 
 def test_report_aggregates_episode_logs_and_traces(tmp_path):

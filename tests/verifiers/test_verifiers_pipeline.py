@@ -182,4 +182,5 @@ def test_a_failed_episode_that_never_reached_a_goal_region_is_no_rival_progress(
     assert set(targets) == {"wipe the orange marks", "wipe the black marks"}
     assert all(t.abs().sum() == 0 for t in targets.values())  # went to neither goal, erased nothing
     touched = dict(episode_progress_targets(wrong))
-    assert max(float(t.max()) for t in touched.values()) > 0.5  # the one that reached the rival keeps its ramp
+    # the one that reached the rival keeps its ramp
+    assert max(float(t.max()) for t in touched.values()) > 0.5
