@@ -99,6 +99,9 @@ class ExperimentConfig:
         bundle_dir: where the ``bundle`` stage writes one steered-policy directory per task
             (``<bundle_dir>/<task>``); empty = ``<root>/<task>/bundle``.
         bundle_dtype: storage dtype of the bundle's weights (float16 halves it; loading casts back).
+        eval_args / eval_name: extra ``lerobot-eval`` arguments for every evaluation, and the folder under
+            ``<root>/<task>`` its results go to, so a variant (``--eval_args='[--policy.edit_steps=8]'
+            --eval_name=eval_k8``) is evaluated beside the main run instead of over it.
         use_bundle: the ``eval`` stage evaluates the bundles instead of the trained models, so a shipped
             bundle needs no training stage (vision-only base only: ``*_vt`` methods are skipped).
     """
@@ -133,6 +136,7 @@ class ExperimentConfig:
     world_model_args: list[str] = field(default_factory=list)
     verifier_args: list[str] = field(default_factory=list)
     eval_args: list[str] = field(default_factory=list)
+    eval_name: str = "eval"
     push_to_hub: bool = False
     hub_namespace: str | None = None
     bundle_dir: str = ""
@@ -433,7 +437,7 @@ class TaskRun:
         logger.info("[%s] bundle written to %s", self.task, out)
 
     def eval_dir(self, method: str, goal: str) -> Path:
-        return self.dir / "eval" / method / goal
+        return self.dir / self.cfg.eval_name / method / goal
 
     def stage_eval(self) -> None:
         jobs: list[tuple[list[str], str]] = []

@@ -43,6 +43,8 @@ class SteeringResult:
     tactile_rewards: Tensor | None = None  # (B, N) cosines at horizon h
     edit_rewards: list[float] = field(default_factory=list)  # tactile reward of x0 at each guided step
     anchor: Tensor | None = None  # (B, T, A) the chosen candidate's whole horizon, before any edit
+    #: per env, whether the visual scores spread by at least ``min_visual_spread`` (and so steered)
+    visual_informative: list[bool] | None = None
     candidates: Tensor | None = None  # (B * N, T, A) every sampled candidate's whole horizon
     timing_ms: dict[str, float] = field(default_factory=dict)
 
@@ -80,6 +82,7 @@ class Steerer:
         edit_steps: int = 4,
         guidance_scale: float = 10.0,
         verifier_camera: str = "observation.images.front",
+        min_visual_spread: float = 0.0,
     ) -> None:
         if mode not in MODES:
             raise ValueError(f"mode={mode!r} is not one of {MODES}")
@@ -94,6 +97,9 @@ class Steerer:
         self.edit_steps = edit_steps
         self.guidance_scale = guidance_scale
         self.verifier_camera = verifier_camera
+        if min_visual_spread < 0:
+            raise ValueError(f"min_visual_spread must be >= 0, got {min_visual_spread}")
+        self.min_visual_spread = min_visual_spread
         self.h = sampler.n_action_steps
         self.scheduler = make_edit_scheduler(
             dict(sampler.model.noise_scheduler.config), sampler.num_inference_steps
@@ -224,12 +230,18 @@ class Steerer:
                 lat = imagined[0][self.world_model.tactile_key]
                 tactile_scores = tactile_reward(self.tactile_verifier, lat, texts).view(batch, n)
 
+        informative = None
+        if visual_scores is not None:
+            spread = visual_scores.max(dim=1).values - visual_scores.min(dim=1).values
+            informative = spread >= self.min_visual_spread  # (B,), all true when the threshold is 0
         if mode == "visual_lookahead" or mode == "vital":
-            scores = visual_scores
+            # an uninformative row keeps the first sample: a plain base-policy chunk
+            scores = torch.where(informative[:, None], visual_scores, torch.zeros_like(visual_scores))
         elif mode == "tactile_sampling":
             scores = tactile_scores
-        else:  # naive_fusion
-            scores = normalize_across_candidates(visual_scores) + normalize_across_candidates(tactile_scores)
+        else:  # naive_fusion; an uninformative visual row leaves the ranking to touch
+            visual_term = normalize_across_candidates(visual_scores) * informative[:, None]
+            scores = visual_term + normalize_across_candidates(tactile_scores)
         best = select_best(scores)
         anchor = gather_candidates(first, best, n)  # (B, T, A)
         result = SteeringResult(
@@ -239,6 +251,7 @@ class Steerer:
             tactile_rewards=tactile_scores,
             anchor=anchor,
             candidates=first,
+            visual_informative=None if informative is None else informative.tolist(),
         )
         if mode == "vital":
             with timer.stage("tactile_verification"):

@@ -68,6 +68,19 @@ def test_demo_trained_and_rollout_trained_models_live_apart(tmp_path):
     )
 
 
+def test_an_evaluation_variant_goes_beside_the_main_run(tmp_path):
+    cfg = ExperimentConfig(
+        root=str(tmp_path),
+        tasks=["wipe"],
+        eval_name="eval_gate",
+        eval_args=["--policy.min_visual_spread=0.05"],
+    )
+    tr = TaskRun(cfg, "wipe")
+    out = tr.eval_dir("vital", "black")
+    assert out == tmp_path / "wipe" / "eval_gate" / "vital" / "black"
+    assert tr.eval_command("vital", "black", out)[-1] == "--policy.min_visual_spread=0.05"
+
+
 def test_report_aggregates_episode_logs_and_traces(tmp_path):
     cfg = ExperimentConfig(root=str(tmp_path / "runs"), tasks=["wipe"], results_dir=str(tmp_path / "results"))
     tr = TaskRun(cfg, "wipe")

@@ -103,6 +103,31 @@ def test_naive_fusion_picks_argmax_of_normalised_sum(tiny_policy_dir):
     assert rec["chosen"] == int((norm(v) + norm(t)).argmax())
 
 
+def test_uninformative_visual_scores_leave_the_choice_to_the_base_or_to_touch(tiny_policy_dir):
+    free = _policy(tiny_policy_dir, mode="naive_fusion", num_candidates=6)
+    free.predict_action_chunk(_batch())
+    rec = free.trace[-1]
+    v, t = torch.tensor(rec["visual_scores"]), torch.tensor(rec["tactile_rewards"])
+    spread = float(v.max() - v.min())
+    assert rec["visual_informative"] is True and spread > 0
+    # a threshold above the spread: fusion ranks by touch alone, lookahead keeps the first sample
+    gated = _policy(tiny_policy_dir, mode="naive_fusion", num_candidates=6, min_visual_spread=spread * 1.01)
+    gated.predict_action_chunk(_batch())
+    assert gated.trace[-1]["visual_informative"] is False
+    assert gated.trace[-1]["chosen"] == int(t.argmax())
+    look = _policy(
+        tiny_policy_dir, mode="visual_lookahead", num_candidates=6, min_visual_spread=spread * 1.01
+    )
+    look.predict_action_chunk(_batch())
+    assert look.trace[-1]["chosen"] == 0
+    # below the spread nothing changes
+    kept = _policy(tiny_policy_dir, mode="naive_fusion", num_candidates=6, min_visual_spread=spread * 0.99)
+    kept.predict_action_chunk(_batch())
+    assert kept.trace[-1]["chosen"] == rec["chosen"] and kept.trace[-1]["visual_informative"] is True
+    with pytest.raises(ValueError, match="min_visual_spread"):
+        VitalSteeredConfig(mode="vital", min_visual_spread=-0.1)
+
+
 def test_vital_k0_equals_visual_anchor(tiny_policy_dir):
     anchor = _policy(tiny_policy_dir, mode="visual_lookahead", num_candidates=4).predict_action_chunk(
         _batch()

@@ -42,6 +42,10 @@ class VitalSteeredConfig(PreTrainedConfig):
         edit_steps: K, how many of the last DDIM inference steps the tactile edit re-runs.
         guidance_scale: lambda, the scale of the unit-normalised tactile gradient.
         phase_threshold: visual reward in [0, 1] that advances a phase whose plan gives no explicit rule.
+        min_visual_spread: visual scores spread over the candidates (max - min) by less than this are
+            taken as uninformative: visual lookahead and ViTaL keep the first sample (a plain base-policy
+            chunk, which ViTaL still edits) and naive fusion ranks by touch alone. 0 (the paper) always
+            follows the visual ranking.
         verifier_camera: camera whose imagined final frame the visual verifier scores.
         num_inference_steps: DDIM steps for the base sampler and the edit schedule; None keeps the base
             policy's own setting.
@@ -64,6 +68,7 @@ class VitalSteeredConfig(PreTrainedConfig):
     edit_steps: int = 4
     guidance_scale: float = 10.0
     phase_threshold: float = 0.7
+    min_visual_spread: float = 0.0
     verifier_camera: str = "observation.images.front"
     num_inference_steps: int | None = None
 
@@ -91,6 +96,8 @@ class VitalSteeredConfig(PreTrainedConfig):
             raise ValueError(f"policy.guidance_scale must be >= 0, got {self.guidance_scale}")
         if self.lookahead_horizon < 1:
             raise ValueError(f"policy.lookahead_horizon must be >= 1, got {self.lookahead_horizon}")
+        if not 0.0 <= self.min_visual_spread <= 1.0:
+            raise ValueError(f"policy.min_visual_spread must be in [0, 1], got {self.min_visual_spread}")
         if not 0.0 <= self.phase_threshold <= 1.0:
             raise ValueError(f"policy.phase_threshold must be in [0, 1], got {self.phase_threshold}")
 

@@ -146,6 +146,7 @@ class VitalSteeredPolicy(PreTrainedPolicy):
             edit_steps=config.edit_steps,
             guidance_scale=config.guidance_scale,
             verifier_camera=config.verifier_camera,
+            min_visual_spread=config.min_visual_spread,
         )
         self.trace: list[dict] = []
         self.reset()
@@ -321,6 +322,9 @@ class VitalSteeredPolicy(PreTrainedPolicy):
                 if result.tactile_rewards is None
                 else result.tactile_rewards[b].tolist(),
                 "edit_rewards": result.edit_rewards,
+                "visual_informative": None
+                if result.visual_informative is None
+                else result.visual_informative[b],
                 "timing_ms": result.timing_ms,
             }
             switched = tracker.update(best_visual[b], self.sampler.n_action_steps)
