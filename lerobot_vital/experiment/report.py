@@ -134,6 +134,47 @@ def _runtime_table(data: dict) -> list[str]:
     return lines
 
 
+def _verifier_table(data: dict) -> list[str]:
+    """Preference-order accuracy (App. F, like the paper's Table 2) of every task's verifiers."""
+    lines = [
+        "| task | verifier | GT % (± s.e., pairs) | Pred % (± s.e., pairs) |",
+        "|---|---|---|---|",
+    ]
+    for task, d in data["tasks"].items():
+        for kind, by_source in ((d.get("verifiers") or {}).get("results", {}).get(task) or {}).items():
+            cells = [
+                f"{100 * r['accuracy']:.1f} ± {100 * r['se']:.1f} ({r['pairs']})" if r else "n/a"
+                for r in (by_source.get(src) for src in ("gt", "pred"))
+            ]
+            lines.append(f"| {task} | {kind} | " + " | ".join(cells) + " |")
+    return lines if len(lines) > 2 else []
+
+
+#: world-model metrics shown in the report: (label, section, key)
+WORLD_MODEL_ROWS = (
+    ("latent MSE, 2 chunks", "latent_rollout", "latent_mse/2/observation.images.gelsight"),
+    ("state MSE, 2 chunks", "latent_rollout", "state_mse/2"),
+    ("tactile flow end-point error (px)", "model", "observation.images.gelsight/flow_epe"),
+    ("tactile gradient cosine", "model", "observation.images.gelsight/grad_cos"),
+    ("height-map MAE", "model", "observation.images.gelsight/height_mae"),
+    ("front view PSNR (dB)", "model", "observation.images.front/psnr"),
+)
+
+
+def _world_model_table(data: dict) -> list[str]:
+    """Held-out metrics of every task's world models (joint and ablations; App. D)."""
+    lines = ["| task | world model | " + " | ".join(r[0] for r in WORLD_MODEL_ROWS) + " |"]
+    lines.append("|---|---|" + "---|" * len(WORLD_MODEL_ROWS))
+    for task, d in data["tasks"].items():
+        for name, metrics in (d.get("world_model") or {}).items():
+            cells = []
+            for _, section, key in WORLD_MODEL_ROWS:
+                v = metrics.get(section, {}).get(key)
+                cells.append("n/a" if v is None else f"{v:.3g}")
+            lines.append(f"| {task} | {name} | " + " | ".join(cells) + " |")
+    return lines if len(lines) > 2 else []
+
+
 def plot_success(data: dict, path: Path) -> None:
     import matplotlib
 
@@ -177,6 +218,10 @@ def write_report(cfg: ExperimentConfig, machine: str | None = None) -> dict:
         "",
     ]
     md += _success_table(data) + ["", "## Runtime per steering step (median ms)", ""] + _runtime_table(data)
+    if verifiers := _verifier_table(data):
+        md += ["", "## Verifier preference-order accuracy (held-out episodes)", ""] + verifiers
+    if world_models := _world_model_table(data):
+        md += ["", "## World models (held-out episodes)", ""] + world_models
     if data["videos"]:
         md += ["", "## lerobot-eval videos (first episode per goal)", ""]
         md += [f"- [{Path(v).stem}]({v})" for task in data["videos"].values() for v in task]

@@ -129,6 +129,23 @@ def test_report_aggregates_episode_logs_and_traces(tmp_path):
     assert data["videos"] == {"wipe": ["videos/wipe_vital_black_0.mp4", "videos/wipe_vital_orange_0.mp4"]}
     assert (tmp_path / "results" / "videos" / "wipe_vital_orange_0.mp4").read_bytes() == b"orange1"
     assert "videos/wipe_vital_black_0.mp4" in (tmp_path / "results" / "experiment.md").read_text()
+    # verifier and world-model evaluations of the task show up as tables
+    (tr.verifiers / "eval").mkdir(parents=True)
+    acc = {
+        "gt": {"accuracy": 0.9, "se": 0.05, "pairs": 40},
+        "pred": {"accuracy": 0.75, "se": 0.07, "pairs": 40},
+    }
+    (tr.verifiers / "eval" / "preference_accuracy.json").write_text(
+        json.dumps({"results": {"wipe": {"tactile": acc}}})
+    )
+    (tr.world_models / "eval" / "joint").mkdir(parents=True)
+    (tr.world_models / "eval" / "joint" / "metrics.json").write_text(
+        json.dumps({"latent_rollout": {"state_mse/2": 0.0125}, "model": {}})
+    )
+    write_report(cfg)
+    md = (tmp_path / "results" / "experiment.md").read_text()
+    assert "| wipe | tactile | 90.0 ± 5.0 (40) | 75.0 ± 7.0 (40) |" in md
+    assert "| wipe | joint | n/a | 0.0125 | n/a |" in md
 
 
 def test_eval_command_of_a_shipped_bundle(tmp_path):
