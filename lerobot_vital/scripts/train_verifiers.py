@@ -82,7 +82,7 @@ class TactileTrainArgs:
     margin: float = 0.1
     #: also train on the world model's predicted tactile latents.
     train_on_predictions: bool = True
-    #: use every k-th frame (memory: latents are kept in RAM).
+    #: use every k-th frame: only those are encoded and predicted (k times less time and memory).
     frame_stride: int = 1
 
 
@@ -151,14 +151,14 @@ def tactile_dataset(
     for ep in tqdm(episodes, desc="tactile latents"):
         if ep.contact_state is None:
             raise KeyError(f"episode {ep.index} has no 'label.contact_state' feature")
-        gt = encode_episode(world_model, ep)[key][::stride]
+        gt = encode_episode(world_model, ep, stride=stride)[key]
         lat.append(gt.half())
         states.append(ep.contact_state[::stride])
         if with_predictions:
-            times, pred, _ = predict_episode(world_model, ep)
+            times, pred, _ = predict_episode(world_model, ep, stride=stride)
             if len(times):
-                lat.append(pred[key][::stride].half())
-                states.append(ep.contact_state[times][::stride])
+                lat.append(pred[key].half())
+                states.append(ep.contact_state[times])
     return torch.cat(lat), torch.cat(states)
 
 

@@ -204,14 +204,15 @@ def observation_at(
 
 @torch.no_grad()
 def encode_episode(
-    world_model: LatentWorldModel, episode: Episode, batch_size: int = 64
+    world_model: LatentWorldModel, episode: Episode, batch_size: int = 64, stride: int = 1
 ) -> dict[str, Tensor]:
-    """Ground-truth latents of every frame: key -> (T, P, D) (and the state)."""
+    """Ground-truth latents of every ``stride``-th frame (0, stride, ...): key -> (T', P, D) (and the state)."""
     keys = _model_keys(world_model, episode)
     window = tactile_window_size(world_model)
+    times = torch.arange(0, len(episode), stride)
     chunks: list[dict[str, Tensor]] = []
-    for s in range(0, len(episode), batch_size):
-        t = torch.arange(s, min(s + batch_size, len(episode)))
+    for s in range(0, len(times), batch_size):
+        t = times[s : s + batch_size]
         lat = world_model.encode(
             _to_device(observation_at(episode, t, keys, world_model.tactile_key, window), world_model)
         )
@@ -225,8 +226,10 @@ def predict_episode(
     episode: Episode,
     decode_keys: list[str] | None = None,
     batch_size: int = 32,
+    stride: int = 1,
 ) -> tuple[Tensor, dict[str, Tensor], dict[str, Tensor]]:
-    """One-block predictions over the episode: for t in [0, T-F), encode obs_t, step a_t..a_{t+F-1}.
+    """One-block predictions over the episode: for t in [0, T-F) (every ``stride``-th), encode obs_t, step
+    a_t..a_{t+F-1}.
 
     Returns ``(target_t (N,), predicted latents key -> (N, P, D), decoded frames key -> (N, 3, H, W))``, the
     predictions being of the frames at ``target_t = t + F``.
@@ -237,9 +240,10 @@ def predict_episode(
         return torch.zeros(0, dtype=torch.long), {}, {}
     keys = _model_keys(world_model, episode)
     window = tactile_window_size(world_model)
+    starts = torch.arange(0, n, stride)
     lat_chunks, img_chunks = [], []
-    for s in range(0, n, batch_size):
-        t = torch.arange(s, min(s + batch_size, n))
+    for s in range(0, len(starts), batch_size):
+        t = starts[s : s + batch_size]
         obs = _to_device(observation_at(episode, t, keys, world_model.tactile_key, window), world_model)
         actions = episode.action[t[:, None] + torch.arange(f)[None]]  # (B, F, A)
         pred = world_model.step(world_model.encode(obs), actions.to(_device(world_model)))
@@ -249,7 +253,7 @@ def predict_episode(
             img_chunks.append({k: dec[k].detach().float().clamp(0, 1).cpu() for k in decode_keys})
     latents = {k: torch.cat([c[k] for c in lat_chunks]) for k in lat_chunks[0]}
     images = {k: torch.cat([c[k] for c in img_chunks]) for k in img_chunks[0]} if img_chunks else {}
-    return torch.arange(f, f + n), latents, images
+    return starts + f, latents, images
 
 
 def _model_keys(world_model: Any, episode: Episode) -> list[str]:

@@ -9,7 +9,13 @@ from conftest import FRONT, GEL, ToyWorldModel
 
 from lerobot_vital.scripts import eval_verifiers, train_verifiers
 from lerobot_vital.verifiers import load_tactile_verifier, load_visual_verifier
-from lerobot_vital.verifiers.data import load_episodes, predict_episode, read_episode_labels, split_episodes
+from lerobot_vital.verifiers.data import (
+    encode_episode,
+    load_episodes,
+    predict_episode,
+    read_episode_labels,
+    split_episodes,
+)
 from lerobot_vital.verifiers.evaluation import (
     binomial_se,
     follow_phases,
@@ -60,6 +66,11 @@ def test_dataset_loading_and_targets(toy_dataset_root):
     times, latents, images = predict_episode(ToyWorldModel(), ep, [FRONT])
     assert times.tolist() == list(range(2, 12)) and images[FRONT].shape == (10, 3, 16, 16)
     assert latents[GEL].shape == (10, 16, 3)
+    # a stride computes only every k-th prediction and encoding, the same ones as the full pass
+    times3, latents3, _ = predict_episode(ToyWorldModel(), ep, stride=3)
+    assert times3.tolist() == [2, 5, 8, 11] and torch.allclose(latents3[GEL], latents[GEL][::3])
+    full = encode_episode(ToyWorldModel(), ep)
+    assert torch.allclose(encode_episode(ToyWorldModel(), ep, stride=3)[GEL], full[GEL][::3])
 
 
 def test_train_and_eval_end_to_end(toy_dataset_root, tiny_text_encoder_dir, tmp_path):
