@@ -214,10 +214,10 @@ def write_report(cfg: ExperimentConfig, machine: str | None = None) -> dict:
         "",
         f"Machine: {data['machine']}",
         "",
-        "## Success (%, ± binomial s.e.)",
-        "",
     ]
-    md += _success_table(data) + ["", "## Runtime per steering step (median ms)", ""] + _runtime_table(data)
+    if any(d["success"] for d in data["tasks"].values()):
+        md += ["## Success (%, ± binomial s.e.)", ""] + _success_table(data)
+        md += ["", "## Runtime per steering step (median ms)", ""] + _runtime_table(data)
     if verifiers := _verifier_table(data):
         md += ["", "## Verifier preference-order accuracy (held-out episodes)", ""] + verifiers
     if world_models := _world_model_table(data):
