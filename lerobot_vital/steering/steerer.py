@@ -235,7 +235,7 @@ class Steerer:
             spread = visual_scores.max(dim=1).values - visual_scores.min(dim=1).values
             informative = spread >= self.min_visual_spread  # (B,), all true when the threshold is 0
         if mode == "visual_lookahead" or mode == "vital":
-            # an uninformative row keeps the first sample: a plain base-policy chunk
+            # an uninformative row keeps the first sample: a plain base-policy chunk (ViTaL does not edit it)
             scores = torch.where(informative[:, None], visual_scores, torch.zeros_like(visual_scores))
         elif mode == "tactile_sampling":
             scores = tactile_scores
@@ -256,6 +256,8 @@ class Steerer:
         if mode == "vital":
             with timer.stage("tactile_verification"):
                 edited, rewards = self._edit(anchor, global_cond, latents, tactile_texts, generator)
+            # the edit refines a selected mode; a row that selected nothing keeps its plain base chunk
+            edited = torch.where(informative[:, None, None], edited, anchor)
             result.actions, result.edit_rewards = sel(edited), rewards
         return result
 

@@ -118,8 +118,13 @@ def test_uninformative_visual_scores_leave_the_choice_to_the_base_or_to_touch(ti
     look = _policy(
         tiny_policy_dir, mode="visual_lookahead", num_candidates=6, min_visual_spread=spread * 1.01
     )
-    look.predict_action_chunk(_batch())
+    plain = look.predict_action_chunk(_batch())
     assert look.trace[-1]["chosen"] == 0
+    # ViTaL executes that plain base chunk too: no selected mode, nothing to refine
+    vital = _policy(tiny_policy_dir, mode="vital", num_candidates=6, min_visual_spread=spread * 1.01)
+    assert torch.equal(vital.predict_action_chunk(_batch()), plain)
+    edited = _policy(tiny_policy_dir, mode="vital", num_candidates=6).predict_action_chunk(_batch())
+    assert not torch.equal(edited, plain)
     # below the spread nothing changes
     kept = _policy(tiny_policy_dir, mode="naive_fusion", num_candidates=6, min_visual_spread=spread * 0.99)
     kept.predict_action_chunk(_batch())

@@ -43,9 +43,9 @@ class VitalSteeredConfig(PreTrainedConfig):
         guidance_scale: lambda, the scale of the unit-normalised tactile gradient.
         phase_threshold: visual reward in [0, 1] that advances a phase whose plan gives no explicit rule.
         min_visual_spread: visual scores spread over the candidates (max - min) by less than this are
-            taken as uninformative: visual lookahead and ViTaL keep the first sample (a plain base-policy
-            chunk, which ViTaL still edits) and naive fusion ranks by touch alone. 0 (the paper) always
-            follows the visual ranking.
+            taken as uninformative: visual lookahead and ViTaL execute the first sample, a plain
+            base-policy chunk (ViTaL does not edit it: there is no selected mode to refine), and naive
+            fusion ranks by touch alone. 0 (the paper) always follows the visual ranking.
         verifier_camera: camera whose imagined final frame the visual verifier scores.
         num_inference_steps: DDIM steps for the base sampler and the edit schedule; None keeps the base
             policy's own setting.
