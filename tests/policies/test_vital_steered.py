@@ -166,12 +166,21 @@ def test_tactile_guidance_and_sampling_run(tiny_policy_dir):
 
 
 def test_seeded_determinism_and_reset(tiny_policy_dir):
+    def episodes(policy):
+        out = []
+        for _ in range(2):
+            policy.reset()  # as lerobot-eval does before every episode
+            out.append([policy.select_action(_batch(seed=s)) for s in range(9)])
+        return out
+
     policy = _policy(tiny_policy_dir, num_candidates=3)
-    first = [policy.select_action(_batch(seed=s)) for s in range(9)]
-    policy.reset()
-    again = [policy.select_action(_batch(seed=s)) for s in range(9)]
-    assert all(torch.equal(a, b) for a, b in zip(first, again, strict=True))
-    assert len(policy.trace) == 4  # two chunks of 8 per run
+    first, second = episodes(policy)
+    assert len(policy.trace) == 4  # two chunks of 8 per episode
+    # a new episode draws new noise (same observations, different chunk) ...
+    assert not torch.equal(first[0], second[0])
+    # ... and the whole run is reproducible
+    again = episodes(_policy(tiny_policy_dir, num_candidates=3))
+    assert all(torch.equal(a, b) for a, b in zip(first + second, again[0] + again[1], strict=True))
 
 
 def test_visuo_tactile_base_and_two_obs_steps(tmp_path, tiny_policy_dir_2obs):

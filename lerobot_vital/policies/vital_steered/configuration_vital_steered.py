@@ -49,8 +49,9 @@ class VitalSteeredConfig(PreTrainedConfig):
         verifier_camera: camera whose imagined final frame the visual verifier scores.
         num_inference_steps: DDIM steps for the base sampler and the edit schedule; None keeps the base
             policy's own setting.
-        seed: seed of the steering noise, re-applied on ``reset()`` so episodes are reproducible; None draws
-            from torch's global generator.
+        seed: seed of the steering noise; the k-th ``reset()`` after construction (lerobot-eval resets
+            before every episode) re-seeds it with ``seed + k``, so a run is reproducible and its episodes
+            draw different noise. None draws from torch's global generator.
         trace_path: JSON-lines file receiving one record per steering step (chosen candidate, rewards,
             phase, timing). Records are also kept in ``policy.trace``.
     """

@@ -206,7 +206,11 @@ class VitalSteeredPolicy(PreTrainedPolicy):
         )
 
     def reset(self) -> None:
-        """Clear queues and phase state; re-seed the steering noise (call on env.reset())."""
+        """Clear queues and phase state; re-seed the steering noise (call on env.reset()).
+
+        The k-th reset since construction seeds the noise with ``config.seed + k``: a run of episodes is
+        reproducible, and its episodes do not all draw the same noise.
+        """
         n_obs = self.sampler.n_obs_steps
         self._queues = {k: deque(maxlen=n_obs) for k in self.sampler.input_keys}
         window = getattr(self.world_model, "tactile_window", 1) if self.world_model is not None else 1
@@ -218,8 +222,9 @@ class VitalSteeredPolicy(PreTrainedPolicy):
         self.last_steering: dict | None = None
         device = next(self.base.parameters()).device
         self.generator = None
+        self._resets = getattr(self, "_resets", -1) + 1
         if self.config.seed is not None:
-            self.generator = torch.Generator(device=device).manual_seed(self.config.seed)
+            self.generator = torch.Generator(device=device).manual_seed(self.config.seed + self._resets)
         for verifier in (self.visual_verifier,):
             if verifier is not None:
                 verifier.reset()
