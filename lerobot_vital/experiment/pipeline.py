@@ -436,8 +436,12 @@ class TaskRun:
         )
         logger.info("[%s] bundle written to %s", self.task, out)
 
+    def method_dir(self, method: str) -> Path:
+        """Evaluations of one method, one folder per goal (``<root>/<task>/<eval_name>/<method>``)."""
+        return self.dir / self.cfg.eval_name / method
+
     def eval_dir(self, method: str, goal: str) -> Path:
-        return self.dir / self.cfg.eval_name / method / goal
+        return self.method_dir(method) / goal
 
     def stage_eval(self) -> None:
         jobs: list[tuple[list[str], str]] = []

@@ -101,7 +101,7 @@ def copy_videos(cfg: ExperimentConfig, results: Path, per_goal: int = 1) -> dict
     for task in cfg.tasks:
         tr = TaskRun(cfg, task)
         for method in METHODS:
-            for goal_dir in sorted((tr.dir / cfg.eval_name / method).glob("*/")):
+            for goal_dir in sorted(tr.method_dir(method).glob("*/")):
                 videos = sorted(goal_dir.glob("videos/**/*.mp4"), key=lambda p: (len(p.name), p.name))
                 for i, video in enumerate(videos[:per_goal]):
                     dest = results / "videos" / f"{task}_{method}_{goal_dir.name}_{i}.mp4"

@@ -253,10 +253,11 @@ class Steerer:
             candidates=first,
             visual_informative=None if informative is None else informative.tolist(),
         )
-        if mode == "vital":
+        # the edit refines a selected mode: a row that selected nothing keeps its plain base chunk, and a
+        # step where no row selected anything runs no edit at all
+        if mode == "vital" and bool(informative.any()):
             with timer.stage("tactile_verification"):
                 edited, rewards = self._edit(anchor, global_cond, latents, tactile_texts, generator)
-            # the edit refines a selected mode; a row that selected nothing keeps its plain base chunk
             edited = torch.where(informative[:, None, None], edited, anchor)
             result.actions, result.edit_rewards = sel(edited), rewards
         return result

@@ -123,6 +123,7 @@ def test_uninformative_visual_scores_leave_the_choice_to_the_base_or_to_touch(ti
     # ViTaL executes that plain base chunk too: no selected mode, nothing to refine
     vital = _policy(tiny_policy_dir, mode="vital", num_candidates=6, min_visual_spread=spread * 1.01)
     assert torch.equal(vital.predict_action_chunk(_batch()), plain)
+    assert vital.trace[-1]["edit_rewards"] == []  # no edit ran at all
     edited = _policy(tiny_policy_dir, mode="vital", num_candidates=6).predict_action_chunk(_batch())
     assert not torch.equal(edited, plain)
     # below the spread nothing changes

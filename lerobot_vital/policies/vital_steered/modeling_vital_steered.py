@@ -149,6 +149,7 @@ class VitalSteeredPolicy(PreTrainedPolicy):
             min_visual_spread=config.min_visual_spread,
         )
         self.trace: list[dict] = []
+        self._resets = -1  # reset() counts episodes: the k-th one seeds the steering noise with seed + k
         self.reset()
 
     # ----------------------------------------------------------------------------------------------
@@ -222,7 +223,7 @@ class VitalSteeredPolicy(PreTrainedPolicy):
         self.last_steering: dict | None = None
         device = next(self.base.parameters()).device
         self.generator = None
-        self._resets = getattr(self, "_resets", -1) + 1
+        self._resets += 1
         if self.config.seed is not None:
             self.generator = torch.Generator(device=device).manual_seed(self.config.seed + self._resets)
         for verifier in (self.visual_verifier,):
