@@ -369,7 +369,8 @@ class PipetteTask(SimTask):
     excess; it lands in the cup under the tip or is spilled, and above `SPLASH_FORCE` half of it splashes.
     visual success: the first coloured cup visited is the commanded one and the dropper is back on the red
     cup. contact success: >= `TRANSFER_FRACTION` of the liquid went into the yellow or blue cup and at most
-    `SPILL_TOLERANCE` of it was spilled.
+    `SPILL_TOLERANCE` of it was spilled. progress: half for the transfer (`REACH_WEIGHT` of it for bringing
+    the tip to the commanded cup, the rest for filling it), half for bringing the dropper back.
     """
 
     name = "pipette"
@@ -382,6 +383,7 @@ class PipetteTask(SimTask):
     TRANSFER_FRACTION = 0.9
     SPILL_TOLERANCE = 0.05
     CUP_REACH = scene.CUP_RADIUS + 0.02
+    REACH_WEIGHT = 0.75  # share of the transfer stage's progress earned by reaching the commanded cup
 
     def __init__(self, model, data, home):
         super().__init__(model, data, home)
@@ -397,6 +399,7 @@ class PipetteTask(SimTask):
         self.spilled = 0.0
         self.first_cup: str | None = None
         self.lifted = False
+        self.start_distance = 1.0
 
     def red_cup(self) -> np.ndarray:
         return self.data.mocap_pos[self.red_mocap][:2].copy()
@@ -415,6 +418,7 @@ class PipetteTask(SimTask):
         self.spilled = 0.0
         self.first_cup = None
         self.lifted = False
+        self.start_distance = float(np.linalg.norm(red - self.cups[goal]))
         self._update_liquid_geoms()
 
     def _update_liquid_geoms(self) -> None:
@@ -484,6 +488,13 @@ class PipetteTask(SimTask):
             self.spilled <= self.SPILL_TOLERANCE * self.volume
         )
         goal_fill = min(self.received[self.goal] / (self.TRANSFER_FRACTION * self.volume), 1.0)
+        # The transfer stage rises as the tip nears the commanded cup (REACH_WEIGHT there, above the phase
+        # threshold 0.7, so "grasp heavily" starts on arrival, before the squeeze) and ends with the fill.
+        reach_dist = max(np.linalg.norm(self.tip()[:2] - self.cups[self.goal]) - self.CUP_REACH, 0.0)
+        reach = 1.0 - min(reach_dist / max(self.start_distance - self.CUP_REACH, 1e-6), 1.0)
+        transfer = (
+            1.0 if goal_fill >= 1.0 else self.REACH_WEIGHT * reach + (1.0 - self.REACH_WEIGHT) * goal_fill
+        )
         back = 0.0
         if goal_fill >= 1.0:
             dist = np.linalg.norm(self.tip()[:2] - self.red_cup())
@@ -492,7 +503,7 @@ class PipetteTask(SimTask):
             "visual_success": bool(self.first_cup == self.goal and returned),
             "contact_success": bool(contact_success),
             "contact_state": int(state),
-            "progress": float(0.5 * goal_fill + 0.5 * back),
+            "progress": float(0.5 * transfer + 0.5 * back),
             "transferred": float(transferred),
             "spilled": float(self.spilled),
         }

@@ -158,6 +158,7 @@ WORLD_MODEL_ROWS = (
     ("tactile gradient cosine", "model", "observation.images.gelsight/grad_cos"),
     ("height-map MAE", "model", "observation.images.gelsight/height_mae"),
     ("front view PSNR (dB)", "model", "observation.images.front/psnr"),
+    ("front view foreground MSE", "model", "observation.images.front/fg_mse"),
 )
 
 

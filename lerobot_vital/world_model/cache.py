@@ -184,6 +184,7 @@ class FrameCache:
         starts = torch.nonzero(start).squeeze(1)
         self.episode_start = starts[torch.cumsum(start.long(), 0) - 1]  # (N,)
         self._images: dict[str, Tensor] = {}
+        self._backgrounds: dict[str, Tensor] = {}
 
     def __len__(self) -> int:
         return self.num_frames
@@ -200,6 +201,19 @@ class FrameCache:
         """Frames at ``index`` (any shape) -> (*index.shape, 3, S, S) float in [0, 1]."""
         imgs = self.load_images(key)[index.flatten()]
         return (imgs.float() / 255.0).view(*index.shape, *imgs.shape[1:])
+
+    def background(self, key: str, max_frames: int = 512) -> Tensor:
+        """The static scene of one key: the per-pixel median of up to ``max_frames`` frames spread evenly
+        over the whole cache, (3, S, S) float in [0, 1], computed once per key.
+
+        What differs from it is what the episodes change: the arm, the objects and where they were put,
+        the marks to wipe, a tactile imprint.
+        """
+        if key not in self._backgrounds:
+            imgs = self.load_images(key)
+            pick = torch.linspace(0, self.num_frames - 1, min(max_frames, self.num_frames)).round().long()
+            self._backgrounds[key] = imgs[pick].median(dim=0).values
+        return self._backgrounds[key].float() / 255.0
 
     def window_index(self, index: Tensor, length: int) -> Tensor:
         """(n,) -> (n, length) indices of each frame's window, oldest first, clamped at episode start."""

@@ -22,13 +22,33 @@ def image_gradients(images: Tensor) -> tuple[Tensor, Tensor]:
     return F.conv2d(x, kx, groups=c), F.conv2d(x, ky, groups=c)
 
 
-def reconstruction_loss(pred: Tensor, target: Tensor, gradient_weight: float = 1.0) -> Tensor:
-    """L1 on pixels + ``gradient_weight`` * L1 on Sobel gradients (edges, marks, imprint outlines)."""
-    loss = F.l1_loss(pred, target)
+def foreground_mask(target: Tensor, background: Tensor, threshold: float = 0.1) -> Tensor:
+    """(B, 1, H, W) 1 where any channel of ``target`` differs from ``background`` by more than
+    ``threshold`` (what moves in the episode), else 0."""
+    return ((target - background).abs().amax(dim=1, keepdim=True) > threshold).to(target)
+
+
+def reconstruction_loss(
+    pred: Tensor, target: Tensor, gradient_weight: float = 1.0, pixel_weight: Tensor | None = None
+) -> Tensor:
+    """L1 on pixels + ``gradient_weight`` * L1 on Sobel gradients (edges, marks, imprint outlines).
+
+    ``pixel_weight`` (B, 1, H, W), when given, weights both terms per pixel (a weighted mean, so the
+    loss keeps its scale): with ``1 + w * foreground_mask`` the few pixels of the arm and the objects count
+    as much as the static table they sit on.
+    """
+
+    def l1(a: Tensor, b: Tensor) -> Tensor:
+        if pixel_weight is None:
+            return F.l1_loss(a, b)
+        w = pixel_weight.expand_as(a)
+        return ((a - b).abs() * w).sum() / w.sum().clamp_min(1e-8)
+
+    loss = l1(pred, target)
     if gradient_weight > 0:
         pgx, pgy = image_gradients(pred)
         tgx, tgy = image_gradients(target)
-        loss = loss + gradient_weight * (F.l1_loss(pgx, tgx) + F.l1_loss(pgy, tgy))
+        loss = loss + gradient_weight * (l1(pgx, tgx) + l1(pgy, tgy))
     return loss
 
 

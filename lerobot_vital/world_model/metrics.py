@@ -11,7 +11,7 @@ import torch
 import torch.nn.functional as F  # noqa: N812
 from torch import Tensor
 
-from lerobot_vital.world_model.losses import image_gradients
+from lerobot_vital.world_model.losses import foreground_mask, image_gradients
 
 logger = logging.getLogger(__name__)
 
@@ -19,6 +19,16 @@ logger = logging.getLogger(__name__)
 def mse(pred: Tensor, target: Tensor) -> Tensor:
     """(B, 3, H, W) -> (B,)"""
     return ((pred - target) ** 2).flatten(1).mean(1)
+
+
+def foreground_mse(pred: Tensor, target: Tensor, background: Tensor, threshold: float = 0.1) -> Tensor:
+    """(B, 3, H, W) -> (B,) MSE over the pixels where ``target`` differs from the static ``background``
+    ((3, H, W) or (B, 3, H, W)) by more than ``threshold`` in any channel: the arm and the objects, which
+    a whole-frame MSE dilutes with the table. NaN for a frame without such pixels."""
+    fg = foreground_mask(target, background, threshold)
+    err = ((pred - target) ** 2 * fg).flatten(1).sum(1)
+    count = fg.flatten(1).sum(1) * target.shape[1]
+    return torch.where(count > 0, err / count.clamp_min(1), torch.full_like(err, float("nan")))
 
 
 def mae(pred: Tensor, target: Tensor) -> Tensor:

@@ -28,6 +28,7 @@ from lerobot_vital.world_model.losses import (
     ActionNoiser,
     OptionalLPIPS,
     adaptive_gan_weight,
+    foreground_mask,
     hinge_d_loss,
     reconstruction_loss,
 )
@@ -76,6 +77,11 @@ class AutoencoderTrainConfig:
     lr: float = 3e-4
     #: weight of the Sobel-gradient L1 term of the reconstruction loss.
     gradient_weight: float = 1.0
+    #: extra weight of the pixels that differ from the static scene (per-pixel median of frames from all
+    #: episodes) by more than ``foreground_threshold``: the arm, the objects, marks, the imprint. With 0 the
+    #: loss is a plain mean, and a small decoder learns to draw the table and leave them out.
+    foreground_weight: float = 0.0
+    foreground_threshold: float = 0.1
     #: LPIPS weight (paper 1.0); skipped with a warning when the VGG weights are unavailable offline.
     lpips_weight: float = 0.0
     #: adversarial weight (paper 0.75, times the adaptive weight); 0 disables the discriminators.
@@ -88,6 +94,15 @@ class AutoencoderTrainConfig:
     disc_layers: int = 3
     log_every: int = 50
     save_every: int = 500
+
+    def __post_init__(self) -> None:
+        if self.foreground_weight < 0:
+            raise ValueError(f"autoencoder.foreground_weight must be >= 0, got {self.foreground_weight}")
+        if not 0 < self.foreground_threshold < 1:
+            raise ValueError(
+                f"autoencoder.foreground_threshold must be in (0, 1) (a pixel difference), "
+                f"got {self.foreground_threshold}"
+            )
 
 
 def seed_everything(seed: int) -> None:
@@ -393,9 +408,15 @@ def train_autoencoder(
                     )
                     z = model.encode_key(key, x, bg)
             pred = model.decoder_for(key)(z)
+            weight = None
+            if config.foreground_weight > 0:
+                fg = foreground_mask(target, frames.background(key).to(dev), config.foreground_threshold)
+                weight = 1.0 + config.foreground_weight * fg
             if pred.shape[-2:] != target.shape[-2:]:
                 target = F.interpolate(target, size=pred.shape[-2:], mode="bilinear", align_corners=False)
-            rec = reconstruction_loss(pred, target, config.gradient_weight)
+                if weight is not None:
+                    weight = F.interpolate(weight, size=pred.shape[-2:], mode="nearest")
+            rec = reconstruction_loss(pred, target, config.gradient_weight, weight)
             if lpips is not None and lpips.available:
                 rec = rec + config.lpips_weight * lpips(pred, target).mean()
             total = total + rec

@@ -245,3 +245,21 @@ def test_episode_log_counts_grasp_and_contact_states_of_an_expert_wipe(tmp_path)
         row["contact_state_steps"].get("firm", 0) > 0
         and sum(row["contact_state_steps"].values()) == row["steps"]
     )
+
+
+def test_pipette_transfer_stage_passes_the_phase_threshold_before_the_squeeze(envs):
+    """The plan switches to "grasp heavily" when the transfer stage's visual progress passes 0.7: that has
+    to happen over the commanded cup, before the liquid flows, and the stage must not fall back after."""
+    from lerobot_vital.verifiers.task_texts import stage_progress
+
+    infos = [info for _, info in expert_episode(envs["pipette"], "good", seed=1, goal="yellow")]
+    transfer = np.array([stage_progress(i["progress"], 2, 0) for i in infos])
+    squeeze = [i["contact_state"] == ContactState.SQUEEZING for i in infos]
+    first_squeeze = squeeze.index(True)
+    switch = int(np.argmax(transfer > 0.7))
+    assert transfer[0] < 0.1 and transfer[switch] > 0.7
+    assert switch <= first_squeeze, f"phase switch at step {switch}, squeeze starts at {first_squeeze}"
+    assert infos[switch]["transferred"] == 0.0
+    assert transfer[switch:].min() > 0.7 and infos[-1]["progress"] >= 0.99
+    wrong = [info for _, info in expert_episode(envs["pipette"], "wrong_goal", seed=1, goal="yellow")]
+    assert max(stage_progress(i["progress"], 2, 0) for i in wrong) < 0.5

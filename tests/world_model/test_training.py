@@ -87,7 +87,9 @@ def test_losses_fall_and_training_resumes_exactly(tiny_dataset, tmp_path):
     frames, cfg = _frames(model, tiny_dataset, tmp_path / "cache")
     train_eps, val_eps = split_episodes(frames.episode_index, 1, seed=0)
     set_stats_from_frames(model, frames, train_eps)
-    ae_cfg = AutoencoderTrainConfig(steps=60, batch_size=8, lr=3e-3, log_every=10, save_every=30)
+    ae_cfg = AutoencoderTrainConfig(
+        steps=60, batch_size=8, lr=3e-3, log_every=10, save_every=30, foreground_weight=5.0
+    )
     ae = train_autoencoder(model, frames, train_eps, ae_cfg, tmp_path / "ck_ae")
     assert sum(ae[-10:]) / 10 < 0.7 * sum(ae[:5]) / 5
     latents = load_latent_cache(build_latent_cache(model, frames, tmp_path / "cache", cfg))
@@ -117,10 +119,52 @@ def test_losses_fall_and_training_resumes_exactly(tiny_dataset, tmp_path):
     errs = latent_rollout_errors(model, latents, frames, val_eps, num_chunks=2)
     assert errs["latent_mse/2"] > 0 and errs["copy_mse/2"] > 0
     res = sliding_window_image_metrics(model, latents, frames, val_eps, max_windows=4, compute_fid=False)
-    assert {"observation.images.front/psnr", f"{TACTILE}/flow_epe", f"{TACTILE}/height_rmse"} <= set(
-        res["model"]
-    )
+    assert {
+        "observation.images.front/psnr",
+        "observation.images.front/fg_mse",
+        f"{TACTILE}/flow_epe",
+        f"{TACTILE}/height_rmse",
+    } <= set(res["model"])
     assert (
         res["model"][f"{TACTILE}/flow_epe_se"] >= 0 and "observation.images.front/psnr_se" in res["copy_last"]
     )
     json.dumps(res)
+
+
+def test_foreground_weight_counts_the_moving_pixels():
+    from lerobot_vital.world_model.losses import foreground_mask, reconstruction_loss
+    from lerobot_vital.world_model.metrics import foreground_mse, mse
+
+    background = torch.full((3, 16, 16), 0.1)
+    target = background.expand(2, -1, -1, -1).clone()
+    target[:, :, 6:9, 6:9] = 0.9  # a small object on the table
+    missed = background.expand(2, -1, -1, -1).clone()  # a decoder that draws the table only
+    mask = foreground_mask(target, background)
+    assert mask.shape == (2, 1, 16, 16) and int(mask.sum()) == 2 * 9
+    plain = reconstruction_loss(missed, target, 0.0)
+    torch.testing.assert_close(reconstruction_loss(missed, target, 0.0, torch.ones_like(mask)), plain)
+    weighted = reconstruction_loss(missed, target, 1.0, 1 + 10 * mask)
+    assert weighted > 5 * reconstruction_loss(missed, target, 1.0)
+    fg = foreground_mse(missed, target, background)
+    torch.testing.assert_close(fg, torch.full((2,), 0.64))
+    assert (mse(missed, target) < 0.03).all()  # the whole-frame MSE hides the miss
+    assert foreground_mse(background[None], background[None], background).isnan().all()
+
+
+def test_frame_cache_background_is_the_static_scene(tiny_dataset, tmp_path):
+    model = VitalWorldModel(tiny_config())
+    frames, _ = _frames(model, tiny_dataset, tmp_path)
+    key = "observation.images.front"
+    bg = frames.background(key)
+    assert bg.shape == (3, 16, 16)
+    assert (bg - 0.1).abs().max() < 0.1  # the blob moves, so the median is close to the 0.1 backdrop
+    from lerobot_vital.world_model.losses import foreground_mask
+
+    img = frames.images(key, torch.tensor([0]))
+    mask = foreground_mask(img, bg)[0, 0]
+    assert 0 < mask.float().mean() < 0.5  # the blob, not the backdrop
+    assert img[0, 0][mask.bool()].mean() > img[0, 0][~mask.bool()].mean()
+    with pytest.raises(ValueError, match="foreground_weight"):
+        AutoencoderTrainConfig(foreground_weight=-1)
+    with pytest.raises(ValueError, match="foreground_threshold"):
+        AutoencoderTrainConfig(foreground_threshold=0)
