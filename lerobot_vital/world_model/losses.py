@@ -34,8 +34,8 @@ def reconstruction_loss(
     """L1 on pixels + ``gradient_weight`` * L1 on Sobel gradients (edges, marks, imprint outlines).
 
     ``pixel_weight`` (B, 1, H, W), when given, weights both terms per pixel (a weighted mean, so the
-    loss keeps its scale): with ``1 + w * foreground_mask`` the few pixels of the arm and the objects count
-    as much as the static table they sit on.
+    loss keeps its scale): with ``1 + w * foreground_mask`` the few pixels of the arm and the objects take a
+    real share of the loss (w = 10 and 4 % of the frame: about a third) instead of a few percent.
     """
 
     def l1(a: Tensor, b: Tensor) -> Tensor:
