@@ -234,8 +234,10 @@ def encoder_fingerprint(model) -> str:
             continue
         for k, v in sorted(enc.state_dict().items()):
             h.update(k.encode())
-            h.update(v.detach().cpu().float().numpy().tobytes()[:4096])
-            h.update(str(float(v.float().sum())).encode())
+            h.update(str(tuple(v.shape)).encode())
+            # every value's bytes (no sum, whose rounding depends on the number of torch threads): the
+            # same weights give the same fingerprint on any machine, and any changed weight a new one
+            h.update(v.detach().cpu().float().contiguous().numpy().tobytes())
     return h.hexdigest()[:12]
 
 

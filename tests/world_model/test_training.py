@@ -168,3 +168,25 @@ def test_frame_cache_background_is_the_static_scene(tiny_dataset, tmp_path):
         AutoencoderTrainConfig(foreground_weight=-1)
     with pytest.raises(ValueError, match="foreground_threshold"):
         AutoencoderTrainConfig(foreground_threshold=0)
+
+
+def test_encoder_fingerprint_ignores_threads_and_sees_every_weight():
+    from lerobot_vital.world_model.cache import encoder_fingerprint
+
+    model = VitalWorldModel(tiny_config())
+    # a tensor large enough for torch to reduce it in parallel (a sum of it rounds differently per thread count)
+    model.rgb_encoder.register_buffer(
+        "probe", torch.randn(500_000, generator=torch.Generator().manual_seed(0))
+    )
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        one = encoder_fingerprint(model)
+        torch.set_num_threads(2)
+        assert encoder_fingerprint(model) == one
+    finally:
+        torch.set_num_threads(threads)
+    with torch.no_grad():
+        weight = next(p for p in model.rgb_encoder.parameters() if p.numel() > 1)
+        weight.view(-1)[-1] += 1e-3  # the last value of one tensor
+    assert encoder_fingerprint(model) != one
