@@ -43,16 +43,8 @@ def held_out_frames(frames: FrameCache, model_path: Path, count: int) -> torch.T
 
 @torch.no_grad()
 def reconstruct(model, frames: FrameCache, index: torch.Tensor) -> dict[str, torch.Tensor]:
-    obs = {k: frames.images(k, index) for k in model.image_keys}
-    tactile = model.tactile_key
-    if tactile and model.encoder_for(tactile).num_frames > 1:
-        obs[tactile] = frames.images(
-            tactile, frames.window_index(index, model.encoder_for(tactile).num_frames)
-        )
-    background = None
-    if tactile and model.encoder_for(tactile).uses_background:
-        background = frames.images(tactile, frames.episode_start[index])
-    latents = {k: model.encode_key(k, obs[k], background if k == tactile else None) for k in model.image_keys}
+    """Decoded camera frames of ``index`` from their own encodings (no dynamics)."""
+    latents = {k: model.encode_key(k, frames.images(k, index)) for k in model.camera_keys}
     return model.decode(latents, keys=list(model.camera_keys))
 
 
@@ -77,14 +69,15 @@ def main() -> None:
         if not sep or not name or not path:
             parser.error(f"--world_model {item!r}: expected name=path/to/pretrained_model")
         models[name] = Path(path)
-    index = held_out_frames(frames, next(iter(models.values())), args.frames)
+    first = next(iter(models.values()))
+    index = held_out_frames(frames, first, args.frames)
+    pick = torch.linspace(0, len(index) - 1, 4).round().long()  # the frames the picture shows
     start = time.perf_counter()
-    results, rows, gt_row = {}, [], None
+    results, rows, gt_row = {}, [], {}
     for name, path in models.items():
         model = load_world_model(path).eval()
-        own = held_out_frames(frames, path, args.frames)
-        if not torch.equal(own, index):
-            raise ValueError(f"{path} holds out other episodes than {next(iter(models.values()))}")
+        if path != first and not torch.equal(held_out_frames(frames, path, args.frames), index):
+            raise ValueError(f"{path} holds out other episodes than {first}")
         rec = reconstruct(model, frames, index)
         res = {}
         for key in model.camera_keys:
@@ -92,9 +85,7 @@ def main() -> None:
             pred = rec[key].clamp(0, 1)
             if pred.shape[-2:] != gt.shape[-2:]:
                 gt = torch.nn.functional.interpolate(gt, size=pred.shape[-2:], mode="bilinear")
-            bg = frames.background(key)
-            if bg.shape[-2:] != gt.shape[-2:]:
-                bg = torch.nn.functional.interpolate(bg[None], size=gt.shape[-2:], mode="bilinear")[0]
+            bg = frames.background(key, gt.shape[-2:])
             fg = foreground_mse(pred, gt, bg)
             fg_frac = float(foreground_mask(gt, bg).mean())
             res[key] = {
@@ -102,13 +93,8 @@ def main() -> None:
                 "foreground_mse": float(fg[~fg.isnan()].mean()),
                 "foreground_fraction": fg_frac,
             }
-            pick = torch.linspace(0, len(index) - 1, 4).round().long()
-            row = np.concatenate([pred[i].permute(1, 2, 0).numpy() for i in pick], 1)
-            rows.append((name, key, row))
-            if gt_row is None or key not in gt_row:
-                gt_row = (gt_row or {}) | {
-                    key: np.concatenate([gt[i].permute(1, 2, 0).numpy() for i in pick], 1)
-                }
+            rows.append((name, key, np.concatenate([pred[i].permute(1, 2, 0).numpy() for i in pick], 1)))
+            gt_row.setdefault(key, np.concatenate([gt[i].permute(1, 2, 0).numpy() for i in pick], 1))
         results[name] = {"path": str(path), "cameras": res}
     seconds = time.perf_counter() - start
     print("| world model | camera | MSE | foreground MSE | foreground share |\n|---|---|---|---|---|")

@@ -202,9 +202,9 @@ class FrameCache:
         imgs = self.load_images(key)[index.flatten()]
         return (imgs.float() / 255.0).view(*index.shape, *imgs.shape[1:])
 
-    def background(self, key: str, max_frames: int = 512) -> Tensor:
+    def background(self, key: str, size: tuple[int, int] | None = None, max_frames: int = 512) -> Tensor:
         """The static scene of one key: the per-pixel median of up to ``max_frames`` frames spread evenly
-        over the whole cache, (3, S, S) float in [0, 1], computed once per key.
+        over the whole cache, (3, S, S) float in [0, 1] (resized to ``size`` if given), computed once per key.
 
         What differs from it is what the episodes change: the arm, the objects and where they were put,
         the marks to wipe, a tactile imprint.
@@ -213,7 +213,10 @@ class FrameCache:
             imgs = self.load_images(key)
             pick = torch.linspace(0, self.num_frames - 1, min(max_frames, self.num_frames)).round().long()
             self._backgrounds[key] = imgs[pick].median(dim=0).values
-        return self._backgrounds[key].float() / 255.0
+        bg = self._backgrounds[key].float() / 255.0
+        if size is not None and tuple(bg.shape[-2:]) != tuple(size):
+            bg = torch.nn.functional.interpolate(bg[None], size=tuple(size), mode="bilinear")[0]
+        return bg
 
     def window_index(self, index: Tensor, length: int) -> Tensor:
         """(n,) -> (n, length) indices of each frame's window, oldest first, clamped at episode start."""

@@ -98,12 +98,6 @@ def sliding_window_image_metrics(
     fids = {m: {k: M.FID() for k in model.camera_keys} for m in ("model", "copy_last")} if compute_fid else {}
     acc: dict[str, dict[str, list[float]]] = {"model": {}, "copy_last": {}}
 
-    def background(key: str, size) -> Tensor:
-        bg = frames.background(key)
-        if bg.shape[-2:] != size:
-            bg = torch.nn.functional.interpolate(bg[None], size=size, mode="bilinear")[0]
-        return bg
-
     def add(method: str, name: str, values) -> None:
         acc[method].setdefault(name, []).extend(np.atleast_1d(np.asarray(values, dtype=np.float64)).tolist())
 
@@ -124,7 +118,7 @@ def sliding_window_image_metrics(
                 if key in model.camera_keys:
                     add(method, f"{key}/mse", M.mse(img, gt))
                     add(method, f"{key}/mae", M.mae(img, gt))
-                    fg = M.foreground_mse(img, gt, background(key, gt.shape[-2:]))
+                    fg = M.foreground_mse(img, gt, frames.background(key, gt.shape[-2:]))
                     add(method, f"{key}/fg_mse", fg[~fg.isnan()])
                     add(method, f"{key}/psnr", M.psnr(img, gt))
                     add(method, f"{key}/ssim", M.ssim(img, gt))
