@@ -152,6 +152,9 @@ class WipeTask(SimTask):
 
     visual success: the first board region the eraser touches is the commanded one. contact success: the
     marks of either region are (almost) completely wiped (>= `CLEAN_FRACTION` of their ink removed).
+    progress, by stage as a progress reward model sees the task: `HOLD_WEIGHT` while the eraser is held,
+    `REACH_WEIGHT` for bringing it from its start to the commanded region, the rest for erasing that
+    region's marks (1 once `CLEAN_FRACTION` of them are gone). `erased` is that last share alone.
     """
 
     name = "wipe"
@@ -166,6 +169,8 @@ class WipeTask(SimTask):
     REGION_Y = (0.06, 0.19)  # |y| range of each mark region
     REGION_X = (0.03, 0.17)
     SIDE_OF_GOAL = {"black": 1, "orange": -1}  # sign of y
+    HOLD_WEIGHT = 0.1  # progress while the eraser is held
+    REACH_WEIGHT = 0.2  # progress for carrying it to the commanded region (the rest: erasing)
 
     def __init__(self, model, data, home):
         super().__init__(model, data, home)
@@ -183,6 +188,7 @@ class WipeTask(SimTask):
         self.tex = model.tex_data[adr : adr + rows * cols * 3].reshape(rows * cols, 3)
         self.tex_dirty = True
         self.first_side = 0  # +1 black region, -1 orange region, 0 not yet
+        self.start_distance = 1.0  # eraser start to the commanded region, set by reset()
         self.ink_colors = np.array([[20, 20, 24], [255, 120, 10]], np.float32)
 
     def reset(self, goal, rng):
@@ -202,6 +208,15 @@ class WipeTask(SimTask):
             ]
         )
         self._set_free_body("eraser", pos, rng.uniform(-0.2, 0.2))
+        self.start_distance = max(self.distance_to_region(pos[:2], goal), 1e-3)
+
+    def distance_to_region(self, xy: np.ndarray, goal: str) -> float:
+        """Distance (m) from `xy` to the rectangle of `goal`'s mark region (0 inside it)."""
+        sign = self.SIDE_OF_GOAL[goal]
+        lo_y, hi_y = sorted((sign * self.REGION_Y[0], sign * self.REGION_Y[1]))
+        dx = max(self.REGION_X[0] - xy[0], 0.0, xy[0] - self.REGION_X[1])
+        dy = max(lo_y - xy[1], 0.0, xy[1] - hi_y)
+        return float(np.hypot(dx, dy))
 
     def _draw_marks(self, rng: np.random.Generator, sign: int) -> np.ndarray:
         """Three glyph-like marks (2-3 thick strokes each) at random places in the region of side `sign`."""
@@ -264,11 +279,17 @@ class WipeTask(SimTask):
             state = ContactState.FIRM
         else:
             state = ContactState.EXCESSIVE
+        erase = float(np.clip(erased[goal_index] / self.CLEAN_FRACTION, 0.0, 1.0))
+        distance = self.distance_to_region(self.object_pos()[:2], self.goal)
+        reach = 1.0 - min(distance / self.start_distance, 1.0)
+        progress = self.HOLD_WEIGHT * self.grasped + self.REACH_WEIGHT * reach
+        progress = 1.0 if erase >= 1.0 else progress + (1.0 - self.HOLD_WEIGHT - self.REACH_WEIGHT) * erase
         return {
             "visual_success": self.first_side == self.SIDE_OF_GOAL[self.goal],
             "contact_success": bool(erased.max() >= self.CLEAN_FRACTION),
             "contact_state": int(state),
-            "progress": float(np.clip(erased[goal_index] / self.CLEAN_FRACTION, 0.0, 1.0)),
+            "progress": float(progress),
+            "erased": erase,
             "erased_fraction": erased.astype(np.float32),
         }
 

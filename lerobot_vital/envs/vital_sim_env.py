@@ -197,6 +197,7 @@ class VitalSimEnv(gym.Env):
             "steps": self._step,
             **{k: bool(info[k]) for k in ("visual_success", "contact_success", "is_success")},
             "progress": float(info["progress"]),
+            **({"erased": float(info["erased"])} if "erased" in info else {}),
             # where an episode fails: did it hold the object, and how long in each contact state
             "grasped_steps": self._grasped_steps,
             "contact_state_steps": dict(sorted(self._state_steps.items())),

@@ -51,8 +51,10 @@ def method_success(tr: TaskRun, method: str) -> dict | None:
         row[name] = 100.0 * k / n
         row[f"{name}_se"] = binomial_se(k, n)
     progress = [float(e["progress"]) for e in episodes if "progress" in e]
-    if progress:  # the task's continuous progress at the end (wipe: fraction of the goal's marks erased)
+    if progress:  # the task's staged progress at the end, as the progress verifier is trained on it
         row["progress"] = 100.0 * sum(progress) / len(progress)
+    if all("erased" in e for e in episodes):  # wiping: share of the goal's marks erased (of the 95 %)
+        row["erased"] = 100.0 * sum(float(e["erased"]) for e in episodes) / n
     if all("grasped_steps" in e for e in episodes):  # episode logs written since grasps are counted
         k = sum(e["grasped_steps"] > 0 for e in episodes)
         row["grasped"], row["grasped_se"] = 100.0 * k / n, binomial_se(k, n)
@@ -114,14 +116,14 @@ def copy_videos(cfg: ExperimentConfig, results: Path, per_goal: int = 1) -> dict
 def _success_table(data: dict) -> list[str]:
     lines = [
         "| task | method | overall | visual | contact | grasped the object | held it >= half the episode "
-        "| mean final progress | n |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| mean final progress | marks erased | n |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for task, d in data["tasks"].items():
         for m, r in d["success"].items():
             keys = ("overall", "visual", "contact", "grasped", "held")
             cells = [f"{r[k]:.0f} ± {r[k + '_se']:.0f}" if k in r else "n/a" for k in keys]
-            cells.append(f"{r['progress']:.1f}" if "progress" in r else "n/a")
+            cells += [f"{r[k]:.1f}" if k in r else "n/a" for k in ("progress", "erased")]
             lines.append(f"| {task} | {m} | " + " | ".join(cells) + f" | {r['n']} |")
     return lines
 

@@ -263,3 +263,21 @@ def test_pipette_transfer_stage_passes_the_phase_threshold_before_the_squeeze(en
     assert transfer[switch:].min() > 0.7 and infos[-1]["progress"] >= 0.99
     wrong = [info for _, info in expert_episode(envs["pipette"], "wrong_goal", seed=1, goal="yellow")]
     assert max(stage_progress(i["progress"], 2, 0) for i in wrong) < 0.5
+
+
+def test_wipe_progress_rises_with_the_grasp_and_the_carry_before_any_mark_is_erased(envs):
+    """The wiping progress counts the stages a progress model sees (eraser held, carried to the commanded
+    region) before the erasing share, so it is not flat through the first third of an episode; carrying
+    the eraser to the other region earns nothing past the grasp."""
+    task = envs["wipe"].task_logic
+    infos = [info for _, info in expert_episode(envs["wipe"], "good", seed=1, goal="black")]
+    progress, erased = np.array([i["progress"] for i in infos]), np.array([i["erased"] for i in infos])
+    first_erase = int(np.argmax(erased > 0))
+    assert progress[0] < 0.01 and first_erase > 10
+    before = progress[:first_erase]
+    assert before.max() >= task.HOLD_WEIGHT + 0.9 * task.REACH_WEIGHT
+    assert before.max() <= task.HOLD_WEIGHT + task.REACH_WEIGHT + 1e-6
+    assert progress[-1] == 1.0 and infos[-1]["is_success"]
+    wrong = [info for _, info in expert_episode(envs["wipe"], "wrong_goal", seed=1, goal="black")]
+    assert max(i["progress"] for i in wrong) <= task.HOLD_WEIGHT + 0.05
+    assert max(i["erased"] for i in wrong) == 0.0

@@ -99,6 +99,7 @@ def test_report_aggregates_episode_logs_and_traces(tmp_path):
                         "grasped_steps": 3 * v,
                         "steps": 8 - 4 * c,
                         "progress": 0.5 * c,
+                        "erased": 0.25 * c,
                     }
                 )
                 + "\n"
@@ -117,6 +118,7 @@ def test_report_aggregates_episode_logs_and_traces(tmp_path):
     row = method_success(tr, "vital")
     assert row["n"] == 8 and row["overall"] == 50.0 and row["visual"] == 75.0 and row["contact"] == 62.5
     assert row["progress"] == pytest.approx(31.25)  # mean final progress, %
+    assert row["erased"] == pytest.approx(15.625)  # mean share of the goal's marks erased, %
     assert row["grasped"] == 75.0  # episodes that held the object for at least one step
     assert row["held"] == 50.0  # ... and for at least half of their steps (3 of 4 yes, 3 of 8 no)
     assert row["overall_se"] == pytest.approx(binomial_se(4, 8)) == pytest.approx(17.68, abs=0.01)
