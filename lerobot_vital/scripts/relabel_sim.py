@@ -12,7 +12,6 @@ it once every file is ready.
     lerobot-vital-relabel-sim --root=outputs/vital_sim/wipe/demos
 """
 
-
 import json
 import os
 from dataclasses import dataclass
@@ -64,7 +63,9 @@ def infer_task(labels: list[dict], task: str | None) -> str:
     return matching[0]
 
 
-def replay_progress(env, label: dict, actions: np.ndarray, states: np.ndarray, contacts: np.ndarray, tol: float):
+def replay_progress(
+    env, label: dict, actions: np.ndarray, states: np.ndarray, contacts: np.ndarray, tol: float
+) -> tuple[np.ndarray, float]:
     """Replay one episode -> (per-step progress before each action, progress after the last one)."""
     episode = label["episode_index"]
     obs, info = env.reset(seed=int(label["seed"]), options={"goal": label["goal"]})
@@ -86,8 +87,13 @@ def replay_progress(env, label: dict, actions: np.ndarray, states: np.ndarray, c
 
 
 def _write_beside(path: Path, write) -> Path:
+    """Write the new content of ``path`` to a hidden sibling (removed again if writing fails)."""
     tmp = path.with_name(f".relabel-{path.name}")
-    write(tmp)
+    try:
+        write(tmp)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     return tmp
 
 
@@ -129,7 +135,8 @@ def relabel(cfg: RelabelSimConfig) -> dict:
     if unknown:
         raise KeyError(f"{root}: episodes {unknown[:5]} have no row in meta/{LABELS_FILE}")
 
-    env = VitalSimEnv(task, "random", size, episode_length=max(len(v[ACTION][0]) for v in by_episode.values()) + 1)
+    longest = max(sum(len(a) for a in v[ACTION]) for v in by_episode.values())
+    env = VitalSimEnv(task, "random", size, episode_length=longest + 1)
     new_progress: dict[int, float] = {}  # dataset index -> progress
     final: dict[int, float] = {}
     episode_stats: dict[int, dict] = {}
@@ -158,34 +165,39 @@ def relabel(cfg: RelabelSimConfig) -> dict:
         return summary
 
     ready: list[tuple[Path, Path]] = []
-    for f in data_files:  # only the progress column changes; every other column is copied as it is
-        table = pq.read_table(f)
-        values = pa.array([new_progress[i] for i in table.column("index").to_pylist()], pa.float32())
-        table = table.set_column(table.schema.get_field_index(PROGRESS), PROGRESS, values)
-        ready.append((_write_beside(f, lambda p, t=table: pq.write_table(t, p)), f))
-    for f in sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet")):
-        table = pq.read_table(f)
-        eps = table.column("episode_index").to_pylist()
-        for stat in episode_stats[eps[0]]:
-            name = f"stats/{PROGRESS}/{stat}"
-            if name in table.column_names:
-                field = table.schema.field(name)
-                values = pa.array([np.asarray(episode_stats[e][stat]).tolist() for e in eps], field.type)
-                table = table.set_column(table.schema.get_field_index(name), field, values)
-        ready.append((_write_beside(f, lambda p, t=table: pq.write_table(t, p)), f))
-    label_file = root / "meta" / LABELS_FILE
-    rows = [{**labels[ep], "final_progress": final.get(ep, labels[ep].get("final_progress"))} for ep in sorted(labels)]
-    text = "".join(json.dumps(r) + "\n" for r in rows)
-    ready.append((_write_beside(label_file, lambda p: p.write_text(text)), label_file))
+    try:
+        for f in data_files:  # only the progress column changes; every other column is copied as it is
+            table = pq.read_table(f)
+            values = pa.array([new_progress[i] for i in table.column("index").to_pylist()], pa.float32())
+            table = table.set_column(table.schema.get_field_index(PROGRESS), PROGRESS, values)
+            ready.append((_write_beside(f, lambda p, t=table: pq.write_table(t, p)), f))
+        for f in sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet")):
+            table = pq.read_table(f)
+            eps = table.column("episode_index").to_pylist()
+            for stat in episode_stats[eps[0]]:
+                name = f"stats/{PROGRESS}/{stat}"
+                if name in table.column_names:
+                    field = table.schema.field(name)
+                    values = pa.array([np.asarray(episode_stats[e][stat]).tolist() for e in eps], field.type)
+                    table = table.set_column(table.schema.get_field_index(name), field, values)
+            ready.append((_write_beside(f, lambda p, t=table: pq.write_table(t, p)), f))
+        label_file = root / "meta" / LABELS_FILE
+        rows = [
+            {**labels[ep], "final_progress": final.get(ep, labels[ep].get("final_progress"))} for ep in labels
+        ]
+        text = "".join(json.dumps(r) + "\n" for r in sorted(rows, key=lambda r: r["episode_index"]))
+        ready.append((_write_beside(label_file, lambda p: p.write_text(text)), label_file))
+    except BaseException:  # nothing is renamed yet: leave the dataset as it was
+        for tmp, _ in ready:
+            tmp.unlink(missing_ok=True)
+        raise
     for tmp, target in ready:
         os.replace(tmp, target)
     stats_file = root / "meta" / "stats.json"
     stats = json.loads(stats_file.read_text()) if stats_file.is_file() else {}
-    stats[PROGRESS] = {
-        k: np.asarray(v).tolist() for k, v in aggregate_stats([{PROGRESS: s} for s in episode_stats.values()])[PROGRESS].items()
-    }
-    unflat = {k: {s: np.asarray(v) for s, v in st.items()} for k, st in stats.items()}
-    write_stats(unflat, root)
+    stats = {k: {s: np.asarray(v) for s, v in st.items()} for k, st in stats.items()}
+    stats[PROGRESS] = aggregate_stats([{PROGRESS: st} for st in episode_stats.values()])[PROGRESS]
+    write_stats(stats, root)
     return summary
 
 

@@ -78,3 +78,24 @@ def test_relabel_refuses_a_replay_that_leaves_the_recording_and_writes_nothing(t
     labels.write_text("".join(json.dumps({k: v for k, v in r.items() if k != "seed"}) + "\n" for r in rows))
     with pytest.raises(KeyError, match="lack \\['seed'\\]"):
         relabel(RelabelSimConfig(root=str(root)))
+
+
+def test_relabel_interrupted_while_writing_leaves_the_dataset_as_it_was(tmp_path, monkeypatch):
+    root = tmp_path / "demos"
+    _record(root, episodes=1)
+    _rewrite_column(root, "label.progress", lambda v: np.full_like(v, 0.5, dtype=np.float32))
+    before = {p: p.read_bytes() for p in root.rglob("*") if p.is_file()}
+    calls = []
+
+    def write_then_fail(table, path, *args, **kwargs):
+        calls.append(path)
+        if len(calls) == 2:  # the data file is written, the episode metadata fails half-way
+            open(path, "wb").write(b"partial")
+            raise OSError("disk full")
+        return real_write(table, path, *args, **kwargs)
+
+    real_write = pq.write_table
+    monkeypatch.setattr(pq, "write_table", write_then_fail)
+    with pytest.raises(OSError, match="disk full"):
+        relabel(RelabelSimConfig(root=str(root)))
+    assert {p: p.read_bytes() for p in root.rglob("*") if p.is_file()} == before
