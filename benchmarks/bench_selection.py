@@ -84,6 +84,17 @@ def summarise(rows: list[dict]) -> dict:
             gain = [r["chosen"][m] - r["mean"][m] for r in sel]
             entry[f"gain_{m}"], entry[f"gain_{m}_se"] = mean_se(gain)
         entry["imagined_chosen"], entry["imagined_chosen_se"] = mean_se(r["imagined_chosen"] for r in sel)
+        # can the imagined scores rank the candidates of a step at all? the spread of their real scores
+        # (the signal) against the spread of the imagined-minus-real error once each step's mean is removed
+        # (the noise); the chosen candidate's imagined excess over its real score is mostly the max of noisy
+        # estimates when the mean imagined score matches the mean real one
+        imagined = [np.asarray(r["imagined"], np.float64) for r in sel]
+        real = [np.asarray([o["real_score"] for o in r["outcomes"]], np.float64) for r in sel]
+        entry["mean_imagined"], _ = mean_se(i.mean() for i in imagined)
+        entry["within_step_real_std"], _ = mean_se(x.std() for x in real)
+        entry["within_step_error_std"], _ = mean_se(
+            ((i - i.mean()) - (x - x.mean())).std() for i, x in zip(imagined, real, strict=True)
+        )
         out[subset] = entry
     return out
 
@@ -93,7 +104,7 @@ def print_table(summary: dict, task: str) -> None:
     head = f"{'subset':>17} | {'n':>3} | {'rho(imag, real score)':>21} | {'rho(imag, progress)':>19}"
     for m in OUTCOMES:
         head += f" | {m + ' chosen/mean/oracle':>27}"
-    print(head + f" | {'imagined chosen':>15}")
+    print(head + f" | {'imagined chosen':>15} | {'imagined/real mean':>18} | {'real spread/error':>17}")
     for subset, s in summary.items():
         if not s["n"]:
             continue
@@ -103,7 +114,10 @@ def print_table(summary: dict, task: str) -> None:
         )
         for m in OUTCOMES:
             line += f" | {s['chosen_' + m]:7.2f} / {s['mean_' + m]:5.2f} / {s['oracle_' + m]:5.2f}    "
-        print(line + f" | {s['imagined_chosen']:15.2f}")
+        line += (
+            f" | {s['imagined_chosen']:15.2f} | {s['mean_imagined']:8.2f} / {s['mean_real_score']:5.2f}   "
+        )
+        print(line + f" | {s['within_step_real_std']:7.3f} / {s['within_step_error_std']:5.3f}")
 
 
 def main() -> None:
