@@ -102,7 +102,9 @@ def relabel(cfg: RelabelSimConfig) -> dict:
     import pyarrow as pa
     import pyarrow.parquet as pq
     from lerobot.datasets.compute_stats import aggregate_stats, get_feature_stats
-    from lerobot.datasets.io_utils import load_info, write_stats
+    from lerobot.datasets.io_utils import load_info, load_stats
+    from lerobot.datasets.utils import serialize_dict
+    from lerobot.utils.io_utils import write_json
 
     from lerobot_vital.envs.vital_sim_env import VitalSimEnv
 
@@ -122,9 +124,8 @@ def relabel(cfg: RelabelSimConfig) -> dict:
 
     data_files = sorted((root / "data").glob("chunk-*/file-*.parquet"))
     columns = ["index", "episode_index", "frame_index", ACTION, STATE, CONTACT, PROGRESS]
-    tables = {f: pq.read_table(f, columns=columns) for f in data_files}
     by_episode: dict[int, dict[str, list]] = {}
-    for table in tables.values():
+    for table in (pq.read_table(f, columns=columns) for f in data_files):
         cols = {c: table.column(c).to_numpy(zero_copy_only=False) for c in columns}
         for ep in np.unique(cols["episode_index"]):
             rows = cols["episode_index"] == ep
@@ -187,17 +188,16 @@ def relabel(cfg: RelabelSimConfig) -> dict:
         ]
         text = "".join(json.dumps(r) + "\n" for r in sorted(rows, key=lambda r: r["episode_index"]))
         ready.append((_write_beside(label_file, lambda p: p.write_text(text)), label_file))
+        stats = load_stats(root) or {}
+        stats[PROGRESS] = aggregate_stats([{PROGRESS: st} for st in episode_stats.values()])[PROGRESS]
+        stats_file = root / "meta" / "stats.json"
+        ready.append((_write_beside(stats_file, lambda p: write_json(serialize_dict(stats), p)), stats_file))
     except BaseException:  # nothing is renamed yet: leave the dataset as it was
         for tmp, _ in ready:
             tmp.unlink(missing_ok=True)
         raise
     for tmp, target in ready:
         os.replace(tmp, target)
-    stats_file = root / "meta" / "stats.json"
-    stats = json.loads(stats_file.read_text()) if stats_file.is_file() else {}
-    stats = {k: {s: np.asarray(v) for s, v in st.items()} for k, st in stats.items()}
-    stats[PROGRESS] = aggregate_stats([{PROGRESS: st} for st in episode_stats.values()])[PROGRESS]
-    write_stats(stats, root)
     return summary
 
 
