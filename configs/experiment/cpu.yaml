@@ -1,10 +1,10 @@
 # The paper's protocol on all three tasks, with the schedules of wipe_rollouts.yaml sized for a 2-core CPU:
-# 50 demonstrations, a 6000-step base policy, 250 rollouts of its checkpoints 250 / 1000 / 1750 / 2500 /
+# 50 demonstrations, a 12 000-step base policy, 250 rollouts of its checkpoints 250 / 1000 / 1750 / 2500 /
 # 3000, the world model and verifiers on demos + rollouts, every method at 10 trials per goal.
 #   lerobot-vital-experiment --config_path=configs/experiment/cpu.yaml
 # Tasks run one after another; to use both cores on two tasks, run one process per task:
 #   lerobot-vital-experiment --config_path=configs/experiment/cpu.yaml --tasks='[insertion]'
-# On a GPU add --device=cuda. The base policy of one task is about 4 hours of one CPU core.
+# On a GPU add --device=cuda. The base policy of one task is about 7 hours of one CPU core.
 root: outputs/vital_sim
 tasks: [wipe, insertion, pipette]
 stages: [demos, base, rollouts, wm_data, world_model, verifiers, eval_models, eval, report]
@@ -14,7 +14,7 @@ num_demos: 50
 rollout_checkpoints: 5
 rollouts_per_checkpoint: 50
 rollout_steps: [250, 1000, 1750, 2500, 3000]
-base_steps: 6000
+base_steps: 12000
 base_batch_size: 32
 base_save_freq: 250
 world_model_config: configs/world_model/sim.yaml

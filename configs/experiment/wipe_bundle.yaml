@@ -10,10 +10,10 @@ methods: [base, visual_lookahead_16, tactile_guidance, naive_fusion, vital]
 image_size: 64
 num_demos: 50
 rollout_checkpoints: 0
-# The shipped base policy ran this schedule with base_steps 3000, then the same command with
-# --base_steps=6000 resumed it (the cosine schedule restarts at step 3000); from scratch, 6000 steps run
-# one cosine schedule.
-base_steps: 6000
+# The shipped base policy ran this schedule with base_steps 3000, then the same command resumed it with
+# --base_steps=6000 and again with --base_steps=12000 (each resume restarts the cosine schedule, at half
+# the learning rate); from scratch, 12000 steps run one cosine schedule.
+base_steps: 12000
 base_batch_size: 32
 base_save_freq: 250
 world_model_config: configs/world_model/sim.yaml

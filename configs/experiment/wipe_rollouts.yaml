@@ -15,7 +15,7 @@ num_demos: 50
 rollout_checkpoints: 5
 rollouts_per_checkpoint: 50
 rollout_steps: [250, 1000, 1750, 2500, 3000]
-base_steps: 6000
+base_steps: 12000
 base_batch_size: 32
 base_save_freq: 250
 world_model_config: configs/world_model/sim.yaml
