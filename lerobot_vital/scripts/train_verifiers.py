@@ -112,6 +112,10 @@ class TrainVerifiersConfig:
     #: upload the trained verifiers to these Hub repos (empty = no upload).
     visual_repo_id: str = ""
     tactile_repo_id: str = ""
+    #: keep a verifier that an earlier run saved in output_dir on the same dataset and split (its entry in
+    #: train_info.json is written once it is saved), so an interrupted run trains only the other one;
+    #: false trains both again.
+    resume: bool = True
 
 
 def held_out_episodes(
@@ -143,9 +147,17 @@ def load_world_model_or_none(path: str, device: str):
 
 
 def tactile_dataset(
-    world_model, episodes: list[Episode], with_predictions: bool, stride: int
+    world_model,
+    episodes: list[Episode],
+    with_predictions: bool,
+    stride: int,
+    predicted: dict[int, tuple[torch.Tensor, torch.Tensor]] | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """(N, P, D) float16 tactile latents and (N,) contact states, GT and optionally predicted."""
+    """(N, P, D) float16 tactile latents and (N,) contact states, GT and optionally predicted.
+
+    ``predicted`` maps an episode index to the ``(target times, predicted tactile latents)`` of a
+    stride-``stride`` prediction pass already made; the others are predicted here.
+    """
     key = world_model.tactile_key
     lat, states = [], []
     for ep in tqdm(episodes, desc="tactile latents"):
@@ -155,11 +167,32 @@ def tactile_dataset(
         lat.append(gt.half())
         states.append(ep.contact_state[::stride])
         if with_predictions:
-            times, pred, _ = predict_episode(world_model, ep, stride=stride)
+            if predicted is not None and ep.index in predicted:
+                times, pred = predicted[ep.index]
+            else:
+                times, latents, _ = predict_episode(world_model, ep, stride=stride)
+                pred = latents[key] if len(times) else None
             if len(times):
-                lat.append(pred[key].half())
+                lat.append(pred.half())
                 states.append(ep.contact_state[times])
     return torch.cat(lat), torch.cat(states)
+
+
+def _kept(out: Path, name: str, info: dict, resume: bool) -> dict | None:
+    """The saved entry of verifier ``name`` from an earlier run on the same data and split, if resuming."""
+    saved = out / "train_info.json"
+    if not (resume and saved.is_file() and (out / name / "config.json").is_file()):
+        return None
+    earlier = json.loads(saved.read_text())
+    same = all(earlier.get(k) == info[k] for k in ("dataset_root", "val_episodes", "train_episodes"))
+    return earlier.get(name) if same else None
+
+
+def _write_info(out: Path, info: dict) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = out / "train_info.json.tmp"
+    tmp.write_text(json.dumps(info, indent=2))
+    tmp.replace(out / "train_info.json")
 
 
 def run(cfg: TrainVerifiersConfig, world_model: LatentWorldModel | None = None) -> dict:
@@ -201,15 +234,35 @@ def run(cfg: TrainVerifiersConfig, world_model: LatentWorldModel | None = None) 
     }
     text_path = cfg.text_encoder_path or None
 
-    if cfg.progress.enabled:
+    kept = {name: _kept(out, name, info, cfg.resume) for name in ("visual", "tactile")}
+    for name, entry in kept.items():
+        if entry is not None:
+            logger.info(
+                "keeping the %s verifier already trained in %s (--resume=false retrains it)", name, out
+            )
+            info[name] = entry
+    train_visual = cfg.progress.enabled and kept["visual"] is None
+    train_tactile = cfg.tactile.enabled and kept["tactile"] is None
+    # One world-model pass gives the visual verifier its decoded frames and the tactile head its predicted
+    # latents (when both predict every frame).
+    visual_pred = train_visual and cfg.progress.train_on_predictions and world_model is not None
+    tactile_pred = train_tactile and cfg.tactile.train_on_predictions
+    share = visual_pred and tactile_pred and cfg.tactile.frame_stride == 1
+    predicted_images, predicted_tactile = None, None
+    if visual_pred:
+        predicted_images, predicted_tactile = {}, ({} if share else None)
+        for ep in tqdm(train_eps, desc="world-model predictions"):
+            times, latents, images = predict_episode(world_model, ep, [cfg.image_key])
+            if len(times):
+                predicted_images[ep.index] = (times, images[cfg.image_key])
+                if share:
+                    predicted_tactile[ep.index] = (times, latents[world_model.tactile_key].half())
+            elif share:
+                predicted_tactile[ep.index] = (times, None)
+
+    if train_visual:
         p = cfg.progress
-        predicted = None
-        if p.train_on_predictions and world_model is not None:
-            predicted = {}
-            for ep in tqdm(train_eps, desc="world-model predictions"):
-                times, _, images = predict_episode(world_model, ep, [cfg.image_key])
-                if len(times):
-                    predicted[ep.index] = (times, images[cfg.image_key])
+        predicted = predicted_images
         samples = build_progress_samples(
             train_eps, cfg.image_key, predicted, p.direction_weight, p.ramp_fraction
         )
@@ -233,12 +286,17 @@ def run(cfg: TrainVerifiersConfig, world_model: LatentWorldModel | None = None) 
             "texts": samples.texts,
             "final_loss": sum(losses[-50:]) / len(losses[-50:]),
         }
+        _write_info(out, info)
         if cfg.visual_repo_id:
             model.push_to_hub(cfg.visual_repo_id)
+        del samples, predicted
+        predicted_images = None  # the decoded frames are the bulk of the memory
 
-    if cfg.tactile.enabled:
+    if train_tactile:
         t = cfg.tactile
-        latents, states = tactile_dataset(world_model, train_eps, t.train_on_predictions, t.frame_stride)
+        latents, states = tactile_dataset(
+            world_model, train_eps, t.train_on_predictions, t.frame_stride, predicted_tactile
+        )
         config = TactileAlignmentConfig(
             latent_dim=int(latents.shape[-1]),
             hidden_dim=t.hidden_dim,
@@ -261,11 +319,11 @@ def run(cfg: TrainVerifiersConfig, world_model: LatentWorldModel | None = None) 
             "contact_state_counts": dict(zip(config.contact_state_names, counts, strict=True)),
             "final_loss": sum(losses[-50:]) / len(losses[-50:]),
         }
+        _write_info(out, info)
         if cfg.tactile_repo_id:
             verifier.push_to_hub(cfg.tactile_repo_id)
 
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "train_info.json").write_text(json.dumps(info, indent=2))
+    _write_info(out, info)
     logger.info("saved verifiers to %s", out)
     return info
 

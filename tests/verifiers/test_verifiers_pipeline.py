@@ -195,3 +195,49 @@ def test_a_failed_episode_that_never_reached_a_goal_region_is_no_rival_progress(
     touched = dict(episode_progress_targets(wrong))
     # the one that reached the rival keeps its ramp
     assert max(float(t.max()) for t in touched.values()) > 0.5
+
+
+def test_shared_prediction_pass_gives_the_tactile_head_the_same_frames(toy_dataset_root):
+    wm = ToyWorldModel()
+    episodes = load_episodes(toy_dataset_root, "local/toy_wipe", image_keys=[FRONT, GEL])[:3]
+    predicted = {}
+    for ep in episodes:
+        times, latents, _ = predict_episode(wm, ep, [FRONT])
+        predicted[ep.index] = (times, latents[GEL].half())
+    shared = train_verifiers.tactile_dataset(wm, episodes, True, 1, predicted)
+    alone = train_verifiers.tactile_dataset(wm, episodes, True, 1)
+    assert torch.equal(shared[0], alone[0]) and torch.equal(shared[1], alone[1])
+    assert len(shared[1]) > sum(len(ep) for ep in episodes)  # GT frames plus predicted ones
+
+
+def test_an_interrupted_run_keeps_the_verifier_it_saved(toy_dataset_root, tiny_text_encoder_dir, tmp_path):
+    out = tmp_path / "verifiers"
+    cfg = train_verifiers.TrainVerifiersConfig(
+        dataset_root=toy_dataset_root,
+        repo_id="local/toy_wipe",
+        world_model="",
+        output_dir=str(out),
+        text_encoder_path=tiny_text_encoder_dir,
+        num_val_episodes=2,
+        seed=0,
+        progress=train_verifiers.ProgressTrainArgs(image_size=16, channels=[8], hidden_dim=16, steps=5),
+        tactile=train_verifiers.TactileTrainArgs(hidden_dim=8, steps=5, batch_size=16),
+    )
+    first = train_verifiers.run(cfg, world_model=ToyWorldModel())
+    visual_weights = (out / "visual" / "model.safetensors").read_bytes()
+    # a run stopped after the visual verifier: the tactile head and its entry are gone
+    (out / "tactile" / "config.json").unlink()
+    saved = json.loads((out / "train_info.json").read_text())
+    del saved["tactile"]
+    (out / "train_info.json").write_text(json.dumps(saved))
+    second = train_verifiers.run(cfg, world_model=ToyWorldModel())
+    assert (out / "visual" / "model.safetensors").read_bytes() == visual_weights
+    assert second["visual"] == first["visual"]
+    assert (out / "tactile" / "config.json").is_file() and "tactile" in second
+    # --resume=false trains both again even on the same split
+    fourth = train_verifiers.run(
+        dataclasses.replace(cfg, resume=False, progress=dataclasses.replace(cfg.progress, steps=7)),
+        world_model=ToyWorldModel(),
+    )
+    assert fourth["val_episodes"] == first["val_episodes"]
+    assert (out / "visual" / "model.safetensors").read_bytes() != visual_weights
