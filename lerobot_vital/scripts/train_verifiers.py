@@ -37,6 +37,7 @@ from lerobot_vital.verifiers.training import (
     train_progress_model,
     train_tactile_alignment,
 )
+from lerobot_vital.world_model.cache import write_json_atomic
 
 logger = logging.getLogger(__name__)
 
@@ -171,7 +172,7 @@ def tactile_dataset(
                 times, pred = predicted[ep.index]
             else:
                 times, latents, _ = predict_episode(world_model, ep, stride=stride)
-                pred = latents[key] if len(times) else None
+                pred = latents.get(key)
             if len(times):
                 lat.append(pred.half())
                 states.append(ep.contact_state[times])
@@ -190,9 +191,7 @@ def _kept(out: Path, name: str, info: dict, resume: bool) -> dict | None:
 
 def _write_info(out: Path, info: dict) -> None:
     out.mkdir(parents=True, exist_ok=True)
-    tmp = out / "train_info.json.tmp"
-    tmp.write_text(json.dumps(info, indent=2))
-    tmp.replace(out / "train_info.json")
+    write_json_atomic(out / "train_info.json", info)
 
 
 def run(cfg: TrainVerifiersConfig, world_model: LatentWorldModel | None = None) -> dict:
@@ -257,14 +256,11 @@ def run(cfg: TrainVerifiersConfig, world_model: LatentWorldModel | None = None) 
                 predicted_images[ep.index] = (times, images[cfg.image_key])
                 if share:
                     predicted_tactile[ep.index] = (times, latents[world_model.tactile_key].half())
-            elif share:
-                predicted_tactile[ep.index] = (times, None)
 
     if train_visual:
         p = cfg.progress
-        predicted = predicted_images
         samples = build_progress_samples(
-            train_eps, cfg.image_key, predicted, p.direction_weight, p.ramp_fraction
+            train_eps, cfg.image_key, predicted_images, p.direction_weight, p.ramp_fraction
         )
         config = VitalProgressConfig(
             image_key=cfg.image_key,
@@ -289,7 +285,7 @@ def run(cfg: TrainVerifiersConfig, world_model: LatentWorldModel | None = None) 
         _write_info(out, info)
         if cfg.visual_repo_id:
             model.push_to_hub(cfg.visual_repo_id)
-        del samples, predicted
+        del samples
         predicted_images = None  # the decoded frames are the bulk of the memory
 
     if train_tactile:

@@ -55,7 +55,8 @@ def _atomic_save(tensors: dict[str, Tensor], path: Path) -> None:
     os.replace(tmp, path)
 
 
-def _write_meta(path: Path, meta: dict) -> None:
+def write_json_atomic(path: Path, meta: dict) -> None:
+    """Write ``meta`` as JSON to a sibling and rename it over ``path``: never a half-written file."""
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(meta, indent=2))
     os.replace(tmp, path)
@@ -122,7 +123,7 @@ def build_frame_cache(
             raise ValueError(f"{meta_path} was built with {old}, not {meta}; delete {out} or set cache_dir")
         meta = old  # an existing cache keeps its chunk layout
     else:
-        _write_meta(meta_path, meta)
+        write_json_atomic(meta_path, meta)
     chunk_size = meta["chunk_size"]
     num_chunks = (n + chunk_size - 1) // chunk_size
     rank, world = (accelerator.process_index, accelerator.num_processes) if accelerator else (0, 1)
@@ -262,7 +263,7 @@ def build_latent_cache(
             raise ValueError(f"{out / META_NAME} was built with {old}, not {meta}; delete {out}")
         meta = old  # an existing cache keeps its chunk layout
     else:
-        _write_meta(out / META_NAME, {**meta, "fingerprint": fp})
+        write_json_atomic(out / META_NAME, {**meta, "fingerprint": fp})
     chunk_size = meta["chunk_size"]
     device = accelerator.device if accelerator else next(model.parameters()).device
     was_training = model.training

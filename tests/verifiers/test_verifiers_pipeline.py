@@ -73,20 +73,31 @@ def test_dataset_loading_and_targets(toy_dataset_root):
     assert torch.allclose(encode_episode(ToyWorldModel(), ep, stride=3)[GEL], full[GEL][::3])
 
 
-def test_train_and_eval_end_to_end(toy_dataset_root, tiny_text_encoder_dir, tmp_path):
-    out = tmp_path / "verifiers"
-    cfg = train_verifiers.TrainVerifiersConfig(
-        dataset_root=toy_dataset_root,
+def toy_train_config(dataset_root, text_encoder_dir, out, progress, tactile):
+    """Verifier training on the toy dataset (the world model is passed to ``run``), 2 held-out episodes."""
+    return train_verifiers.TrainVerifiersConfig(
+        dataset_root=dataset_root,
         repo_id="local/toy_wipe",
         world_model="",
         output_dir=str(out),
-        text_encoder_path=tiny_text_encoder_dir,
+        text_encoder_path=text_encoder_dir,
         num_val_episodes=2,
         seed=0,
-        progress=train_verifiers.ProgressTrainArgs(
+        progress=progress,
+        tactile=tactile,
+    )
+
+
+def test_train_and_eval_end_to_end(toy_dataset_root, tiny_text_encoder_dir, tmp_path):
+    out = tmp_path / "verifiers"
+    cfg = toy_train_config(
+        toy_dataset_root,
+        tiny_text_encoder_dir,
+        out,
+        train_verifiers.ProgressTrainArgs(
             image_size=16, channels=[8, 16], hidden_dim=32, steps=200, batch_size=32, learning_rate=3e-3
         ),
-        tactile=train_verifiers.TactileTrainArgs(hidden_dim=16, steps=200, batch_size=32),
+        train_verifiers.TactileTrainArgs(hidden_dim=16, steps=200, batch_size=32),
     )
     info = train_verifiers.run(cfg, world_model=ToyWorldModel())
     # The held-out split is stratified by outcome: at least one episode of every outcome group.
@@ -212,16 +223,12 @@ def test_shared_prediction_pass_gives_the_tactile_head_the_same_frames(toy_datas
 
 def test_an_interrupted_run_keeps_the_verifier_it_saved(toy_dataset_root, tiny_text_encoder_dir, tmp_path):
     out = tmp_path / "verifiers"
-    cfg = train_verifiers.TrainVerifiersConfig(
-        dataset_root=toy_dataset_root,
-        repo_id="local/toy_wipe",
-        world_model="",
-        output_dir=str(out),
-        text_encoder_path=tiny_text_encoder_dir,
-        num_val_episodes=2,
-        seed=0,
-        progress=train_verifiers.ProgressTrainArgs(image_size=16, channels=[8], hidden_dim=16, steps=5),
-        tactile=train_verifiers.TactileTrainArgs(hidden_dim=8, steps=5, batch_size=16),
+    cfg = toy_train_config(
+        toy_dataset_root,
+        tiny_text_encoder_dir,
+        out,
+        train_verifiers.ProgressTrainArgs(image_size=16, channels=[8], hidden_dim=16, steps=5),
+        train_verifiers.TactileTrainArgs(hidden_dim=8, steps=5, batch_size=16),
     )
     first = train_verifiers.run(cfg, world_model=ToyWorldModel())
     visual_weights = (out / "visual" / "model.safetensors").read_bytes()
@@ -235,9 +242,9 @@ def test_an_interrupted_run_keeps_the_verifier_it_saved(toy_dataset_root, tiny_t
     assert second["visual"] == first["visual"]
     assert (out / "tactile" / "config.json").is_file() and "tactile" in second
     # --resume=false trains both again even on the same split
-    fourth = train_verifiers.run(
+    third = train_verifiers.run(
         dataclasses.replace(cfg, resume=False, progress=dataclasses.replace(cfg.progress, steps=7)),
         world_model=ToyWorldModel(),
     )
-    assert fourth["val_episodes"] == first["val_episodes"]
+    assert third["val_episodes"] == first["val_episodes"]
     assert (out / "visual" / "model.safetensors").read_bytes() != visual_weights
