@@ -23,7 +23,7 @@ from lerobot_vital.scripts._cli import run_cli
 from lerobot_vital.scripts.train_verifiers import held_out_episodes, load_world_model_or_none
 from lerobot_vital.steering.interfaces import LatentWorldModel
 from lerobot_vital.verifiers import load_tactile_verifier, load_visual_verifier
-from lerobot_vital.verifiers.data import load_episodes, read_episode_labels
+from lerobot_vital.verifiers.data import encode_episode, load_episodes, read_episode_labels
 from lerobot_vital.verifiers.evaluation import (
     evaluate_preferences,
     format_table,
@@ -162,10 +162,17 @@ def run(cfg: EvalVerifiersConfig, world_model: LatentWorldModel | None = None) -
     episodes = load_episodes(cfg.dataset_root, cfg.repo_id, episodes=episode_ids, image_keys=keys)
 
     traces: dict[str, list] = {s: [] for s in cfg.sources}
+    needs_latents = world_model is not None and (
+        "pred" in cfg.sources or ("gt" in cfg.sources and tactile is not None)
+    )
     for ep in tqdm(episodes, desc="scoring episodes"):
+        # both sources start from the same encoding of the episode
+        encoded = encode_episode(world_model, ep, cfg.batch_size) if needs_latents else None
         for source in cfg.sources:
             traces[source].append(
-                score_episode(ep, visual, tactile, world_model, source, cfg.image_key, plans, cfg.batch_size)
+                score_episode(
+                    ep, visual, tactile, world_model, source, cfg.image_key, plans, cfg.batch_size, encoded
+                )
             )
 
     label_keys = {}

@@ -147,35 +147,55 @@ def load_world_model_or_none(path: str, device: str):
     return load_world_model(path, map_location=device)
 
 
+@dataclass
+class TactileLatents:
+    """One episode's tactile latents (float16): GT of every stride-th frame, and the one-block predictions
+    of the frames at ``times``."""
+
+    gt: torch.Tensor
+    times: torch.Tensor
+    predicted: torch.Tensor | None
+
+
+def tactile_latents(
+    world_model, ep: Episode, stride: int, with_predictions: bool, decode_keys: list[str] | None = None
+) -> tuple[TactileLatents, dict[str, torch.Tensor]]:
+    """The episode encoded once: its GT tactile latents and, from the same encoding, the predicted ones
+    and the decoded ``decode_keys`` frames of the predictions (key -> (N, 3, H, W); empty without keys)."""
+    key = world_model.tactile_key
+    encoded = encode_episode(world_model, ep, stride=stride)
+    times, predicted, images = torch.zeros(0, dtype=torch.long), None, {}
+    if with_predictions:
+        times, latents, images = predict_episode(world_model, ep, decode_keys, stride=stride, encoded=encoded)
+        predicted = latents[key].half() if len(times) else None
+    entry = TactileLatents(encoded[key].half(), times, predicted)
+    return entry, images
+
+
 def tactile_dataset(
     world_model,
     episodes: list[Episode],
     with_predictions: bool,
     stride: int,
-    predicted: dict[int, tuple[torch.Tensor, torch.Tensor]] | None = None,
+    done: dict[int, TactileLatents] | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """(N, P, D) float16 tactile latents and (N,) contact states, GT and optionally predicted.
 
-    ``predicted`` maps an episode index to the ``(target times, predicted tactile latents)`` of a
-    stride-``stride`` prediction pass already made; the others are predicted here.
+    ``done`` maps an episode index to the :class:`TactileLatents` of a stride-``stride`` pass already made;
+    the other episodes are encoded (and predicted) here.
     """
-    key = world_model.tactile_key
     lat, states = [], []
     for ep in tqdm(episodes, desc="tactile latents"):
         if ep.contact_state is None:
             raise KeyError(f"episode {ep.index} has no 'label.contact_state' feature")
-        gt = encode_episode(world_model, ep, stride=stride)[key]
-        lat.append(gt.half())
+        entry = (done or {}).get(ep.index)
+        if entry is None:
+            entry, _ = tactile_latents(world_model, ep, stride, with_predictions)
+        lat.append(entry.gt)
         states.append(ep.contact_state[::stride])
-        if with_predictions:
-            if predicted is not None and ep.index in predicted:
-                times, pred = predicted[ep.index]
-            else:
-                times, latents, _ = predict_episode(world_model, ep, stride=stride)
-                pred = latents.get(key)
-            if len(times):
-                lat.append(pred.half())
-                states.append(ep.contact_state[times])
+        if with_predictions and len(entry.times):
+            lat.append(entry.predicted)
+            states.append(ep.contact_state[entry.times])
     return torch.cat(lat), torch.cat(states)
 
 
@@ -247,15 +267,17 @@ def run(cfg: TrainVerifiersConfig, world_model: LatentWorldModel | None = None) 
     visual_pred = train_visual and cfg.progress.train_on_predictions and world_model is not None
     tactile_pred = train_tactile and cfg.tactile.train_on_predictions
     share = visual_pred and tactile_pred and cfg.tactile.frame_stride == 1
-    predicted_images, predicted_tactile = None, None
+    predicted_images, tactile_done = None, None
     if visual_pred:
-        predicted_images, predicted_tactile = {}, ({} if share else None)
+        predicted_images, tactile_done = {}, ({} if share else None)
         for ep in tqdm(train_eps, desc="world-model predictions"):
-            times, latents, images = predict_episode(world_model, ep, [cfg.image_key])
+            if share:
+                tactile_done[ep.index], images = tactile_latents(world_model, ep, 1, True, [cfg.image_key])
+                times = tactile_done[ep.index].times
+            else:
+                times, _, images = predict_episode(world_model, ep, [cfg.image_key])
             if len(times):
                 predicted_images[ep.index] = (times, images[cfg.image_key])
-                if share:
-                    predicted_tactile[ep.index] = (times, latents[world_model.tactile_key].half())
 
     if train_visual:
         p = cfg.progress
@@ -291,7 +313,7 @@ def run(cfg: TrainVerifiersConfig, world_model: LatentWorldModel | None = None) 
     if train_tactile:
         t = cfg.tactile
         latents, states = tactile_dataset(
-            world_model, train_eps, t.train_on_predictions, t.frame_stride, predicted_tactile
+            world_model, train_eps, t.train_on_predictions, t.frame_stride, tactile_done
         )
         config = TactileAlignmentConfig(
             latent_dim=int(latents.shape[-1]),

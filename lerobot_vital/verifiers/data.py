@@ -227,9 +227,13 @@ def predict_episode(
     decode_keys: list[str] | None = None,
     batch_size: int = 32,
     stride: int = 1,
+    encoded: dict[str, Tensor] | None = None,
 ) -> tuple[Tensor, dict[str, Tensor], dict[str, Tensor]]:
     """One-block predictions over the episode: for t in [0, T-F) (every ``stride``-th), encode obs_t, step
     a_t..a_{t+F-1}.
+
+    ``encoded``: the episode's latents from :func:`encode_episode` with the same ``stride``; the
+    predictions start from those instead of encoding the frames again (encoding is most of the cost).
 
     Returns ``(target_t (N,), predicted latents key -> (N, P, D), decoded frames key -> (N, 3, H, W))``, the
     predictions being of the frames at ``target_t = t + F``.
@@ -241,12 +245,24 @@ def predict_episode(
     keys = _model_keys(world_model, episode)
     window = tactile_window_size(world_model)
     starts = torch.arange(0, n, stride)
+    if encoded is not None:
+        expected = len(range(0, len(episode), stride))
+        lengths = {k: len(v) for k, v in encoded.items()}
+        if set(lengths.values()) != {expected}:
+            raise ValueError(
+                f"encoded latents of episode {episode.index} have lengths {lengths}; encode_episode with "
+                f"stride {stride} gives {expected} per key"
+            )
     lat_chunks, img_chunks = [], []
     for s in range(0, len(starts), batch_size):
         t = starts[s : s + batch_size]
-        obs = _to_device(observation_at(episode, t, keys, world_model.tactile_key, window), world_model)
+        if encoded is None:
+            obs = _to_device(observation_at(episode, t, keys, world_model.tactile_key, window), world_model)
+            latent = world_model.encode(obs)
+        else:  # starts are every stride-th frame from 0, as the encoded times are
+            latent = _to_device({k: v[s : s + len(t)] for k, v in encoded.items()}, world_model)
         actions = episode.action[t[:, None] + torch.arange(f)[None]]  # (B, F, A)
-        pred = world_model.step(world_model.encode(obs), actions.to(_device(world_model)))
+        pred = world_model.step(latent, actions.to(_device(world_model)))
         lat_chunks.append({k: v.detach().float().cpu() for k, v in pred.items()})
         if decode_keys:
             dec = world_model.decode(pred, keys=decode_keys)

@@ -117,8 +117,12 @@ def score_episode(
     image_key: str,
     plans: dict[str, dict[str, Any]] | None = None,
     batch_size: int = 64,
+    encoded: dict[str, Tensor] | None = None,
 ) -> EpisodeTraces:
-    """Visual and tactile reward traces of one episode on GT observations or world-model predictions."""
+    """Visual and tactile reward traces of one episode on GT observations or world-model predictions.
+
+    ``encoded``: the episode's latents from :func:`encode_episode`, when the caller has them (scoring both
+    sources of an episode encodes it once)."""
     if source not in SOURCES:
         raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
     if world_model is None and (source == "pred" or tactile is not None):
@@ -129,9 +133,13 @@ def score_episode(
         frames = episode.frames[image_key]
         tactile_latent = None
         if tactile is not None:
-            tactile_latent = encode_episode(world_model, episode, batch_size)[world_model.tactile_key]
+            if encoded is None:
+                encoded = encode_episode(world_model, episode, batch_size)
+            tactile_latent = encoded[world_model.tactile_key]
     else:
-        times, latents, images = predict_episode(world_model, episode, [image_key], batch_size)
+        times, latents, images = predict_episode(
+            world_model, episode, [image_key], batch_size, encoded=encoded
+        )
         frames = images.get(image_key, torch.zeros(0, 3, 1, 1))
         tactile_latent = latents.get(world_model.tactile_key) if tactile is not None else None
 

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from conftest import FRONT, GEL, ToyWorldModel
+from conftest import FRONT, GEL, STATE, ToyWorldModel
 
 from lerobot_vital.scripts import eval_verifiers, train_verifiers
 from lerobot_vital.verifiers import load_tactile_verifier, load_visual_verifier
@@ -208,14 +208,43 @@ def test_a_failed_episode_that_never_reached_a_goal_region_is_no_rival_progress(
     assert max(float(t.max()) for t in touched.values()) > 0.5
 
 
+class CountingWorldModel(ToyWorldModel):
+    """Counts the frames it encodes."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.encoded_frames = 0
+
+    def encode(self, observation):
+        self.encoded_frames += len(observation[STATE])
+        return super().encode(observation)
+
+
+def test_predictions_from_the_episode_encoding_match_encoding_again(toy_dataset_root):
+    wm = CountingWorldModel()
+    ep = load_episodes(toy_dataset_root, "local/toy_wipe", image_keys=[FRONT, GEL], show_progress=False)[0]
+    for stride in (1, 3):
+        encoded = encode_episode(wm, ep, stride=stride)
+        before = wm.encoded_frames
+        times, latents, images = predict_episode(wm, ep, [FRONT], stride=stride, encoded=encoded)
+        assert wm.encoded_frames == before  # nothing encoded again
+        times2, latents2, images2 = predict_episode(wm, ep, [FRONT], stride=stride)
+        assert torch.equal(times, times2) and torch.allclose(latents[GEL], latents2[GEL])
+        assert torch.allclose(images[FRONT], images2[FRONT])
+    with pytest.raises(ValueError, match="stride 3"):
+        predict_episode(wm, ep, stride=3, encoded=encode_episode(wm, ep))
+
+
 def test_shared_prediction_pass_gives_the_tactile_head_the_same_frames(toy_dataset_root):
-    wm = ToyWorldModel()
+    wm = CountingWorldModel()
     episodes = load_episodes(toy_dataset_root, "local/toy_wipe", image_keys=[FRONT, GEL])[:3]
-    predicted = {}
+    done = {}
     for ep in episodes:
-        times, latents, _ = predict_episode(wm, ep, [FRONT])
-        predicted[ep.index] = (times, latents[GEL].half())
-    shared = train_verifiers.tactile_dataset(wm, episodes, True, 1, predicted)
+        done[ep.index], images = train_verifiers.tactile_latents(wm, ep, 1, True, [FRONT])
+        assert len(images[FRONT]) == len(done[ep.index].times) == len(ep) - wm.block_size
+    assert wm.encoded_frames == sum(len(ep) for ep in episodes)  # each frame encoded once
+    shared = train_verifiers.tactile_dataset(wm, episodes, True, 1, done)
+    assert wm.encoded_frames == sum(len(ep) for ep in episodes)  # the shared pass is not redone
     alone = train_verifiers.tactile_dataset(wm, episodes, True, 1)
     assert torch.equal(shared[0], alone[0]) and torch.equal(shared[1], alone[1])
     assert len(shared[1]) > sum(len(ep) for ep in episodes)  # GT frames plus predicted ones
