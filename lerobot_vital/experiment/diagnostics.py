@@ -5,7 +5,8 @@ steering step a callback sees the executed prefix and the policy's ``last_steeri
 :class:`~lerobot_vital.steering.steerer.SteeringResult`), and can branch the episode with
 :mod:`lerobot_vital.envs.branching` to measure what the candidates or the edit would really have done.
 The benchmarks ``bench_selection.py`` (visual mode selection) and ``bench_editing.py`` (tactile editing)
-are built on this.
+are built on this; ``bench_reach.py`` runs plain base-policy checkpoints through the same loop to see
+whether they reach and grasp the object at all.
 """
 
 from __future__ import annotations
@@ -45,27 +46,38 @@ def to_raw_actions(post, chunk: torch.Tensor) -> np.ndarray:
 
 
 def run_steered_episode(
-    env, policy, pre, post, seed: int, goal: str, on_steer: SteerCallback | None = None
+    env,
+    policy,
+    pre,
+    post,
+    seed: int,
+    goal: str,
+    on_steer: SteerCallback | None = None,
+    stop: Callable[[int, dict], bool] | None = None,
 ) -> tuple[list[np.ndarray], dict]:
     """Run one episode with ``policy``; call ``on_steer`` before the first action of every new chunk.
 
-    Returns the executed raw actions and the final info.
+    ``policy`` may be any LeRobot policy (only a steered one reports steering steps). ``stop(step, info)``,
+    called after every env step, ends the episode early when it returns True. Returns the executed raw
+    actions and the final info.
     """
     from lerobot_vital.scripts.record_sim import observation_batch
 
     obs, info = env.reset(seed=seed, options={"goal": goal})
     policy.reset()
     prefix: list[np.ndarray] = []
+    steered = hasattr(policy, "last_steering")
     while True:
-        policy.last_steering = None
+        if steered:
+            policy.last_steering = None
         with torch.inference_mode():
             action = post(policy.select_action(pre(observation_batch(obs, env.task_description))))
-        if policy.last_steering is not None and on_steer is not None:
+        if steered and policy.last_steering is not None and on_steer is not None:
             on_steer(list(prefix), policy.last_steering)
         action = action.squeeze(0).cpu().numpy()
         prefix.append(action)
         obs, _, terminated, truncated, info = env.step(action)
-        if terminated or truncated:
+        if terminated or truncated or (stop is not None and stop(len(prefix) - 1, info)):
             return prefix, info
 
 
@@ -139,3 +151,52 @@ def add_common_arguments(parser, default_out: str, episodes: int) -> None:
     )
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--out", default=default_out)
+
+
+def reach_episode(env, policy, pre, post, seed: int, goal: str, max_steps: int) -> dict:
+    """Run ``policy`` until the object is first grasped or ``max_steps``; closest approach before that."""
+    task, data = env.unwrapped.task_logic, env.unwrapped.data
+    env.reset(seed=seed, options={"goal": goal})  # the episode below resets to this same state
+    start = [float(v) for v in task.object_pos()[:2]]
+    closest = {"xy": float("inf"), "height": float("nan"), "step": -1}
+
+    def stop(step: int, info: dict) -> bool:
+        tcp, obj = data.site("tcp").xpos, task.object_pos()
+        dxy = float(np.linalg.norm(tcp[:2] - obj[:2]))
+        if dxy < closest["xy"]:
+            closest.update(xy=dxy, height=float(tcp[2] - obj[2]), step=step)
+        return bool(task.grasped) or step + 1 >= max_steps
+
+    prefix, _ = run_steered_episode(env, policy, pre, post, seed, goal, stop=stop)
+    grasped = bool(task.grasped)
+    return {
+        "seed": seed,
+        "goal": goal,
+        "object_start_xy": start,
+        "closest_xy_cm": 100 * closest["xy"],
+        "height_at_closest_cm": 100 * closest["height"],
+        "closest_step": closest["step"],
+        "grasped": grasped,
+        "grasp_step": len(prefix) - 1 if grasped else None,
+    }
+
+
+def summarise_reach(episodes: list[dict]) -> dict:
+    """Grasp share and median approach; ``rho_offset_closest``: rank correlation of how far each object
+    started from the episodes' mean start and how close the gripper came (near +1: the policy goes to
+    where the object usually is, not where it is)."""
+    grasped = [e["grasped"] for e in episodes]
+    starts = np.array([e["object_start_xy"] for e in episodes])
+    offsets = 100 * np.linalg.norm(starts - starts.mean(axis=0), axis=1)
+    for e, offset in zip(episodes, offsets, strict=True):
+        e["start_offset_cm"] = float(offset)
+    return {
+        "episodes": len(episodes),
+        "grasped_pct": 100.0 * sum(grasped) / len(grasped),
+        "rho_offset_closest": spearman(offsets, [e["closest_xy_cm"] for e in episodes]),
+        "median_closest_xy_cm": statistics.median(e["closest_xy_cm"] for e in episodes),
+        "median_height_at_closest_cm": statistics.median(e["height_at_closest_cm"] for e in episodes),
+        "median_grasp_step": (
+            statistics.median(e["grasp_step"] for e in episodes if e["grasped"]) if any(grasped) else None
+        ),
+    }

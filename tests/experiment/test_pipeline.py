@@ -12,7 +12,8 @@ ROOT = Path(__file__).parents[2]
 
 
 @pytest.mark.parametrize(
-    "name", ["paper", "quickstart", "wipe_bundle", "wipe_rollouts", "verifiers_demos", "cpu"]
+    "name",
+    ["paper", "quickstart", "wipe_bundle", "insertion_bundle", "wipe_rollouts", "verifiers_demos", "cpu"],
 )
 def test_shipped_experiment_configs_parse(name):
     cfg = draccus.parse(

@@ -1,0 +1,87 @@
+"""Does the base policy reach the object? Closest approach of the gripper before the grasp, per checkpoint.
+
+Every other stage of steering needs a base policy whose candidates grasp the object at least sometimes.
+This runs each given LeRobot policy directory (a ``lerobot-train`` checkpoint or a ``vital_steered``
+policy) in the simulated benchmark from the same seeds and reports, per episode, how close the gripper's
+tool-centre point came to the object before the first grasp (horizontal distance, and the height above the
+object there), the step of the first grasp, and the object's start position; then per checkpoint the
+share of episodes that grasped, the median closest approach, and whether the approach misses by more the
+further the object starts from where it usually is (a policy that has not learnt to localise it).
+
+    python benchmarks/bench_reach.py --task=insertion --episodes=8 \
+        --policy_path <run>/checkpoints/004000/pretrained_model <run>/checkpoints/008000/pretrained_model
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+import torch
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--policy_path", nargs="+", required=True, help="LeRobot policy directories")
+    parser.add_argument("--task", default="insertion")
+    parser.add_argument("--episodes", type=int, default=8, help="episodes per policy, goals alternating")
+    parser.add_argument("--seed", type=int, default=200000, help="first env seed (evaluation uses 100000+)")
+    parser.add_argument("--max_steps", type=int, default=80, help="steps allowed to reach and grasp")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "reach.json"))
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+
+    from lerobot_vital.envs.tasks import GOALS
+    from lerobot_vital.envs.vital_sim_env import VitalSimEnv
+    from lerobot_vital.experiment.diagnostics import reach_episode, summarise_reach
+    from lerobot_vital.scripts.record_sim import load_policy
+
+    results, started = {}, time.perf_counter()
+    for path in args.policy_path:
+        if not (Path(path) / "config.json").is_file():
+            raise FileNotFoundError(f"--policy_path {path}: no config.json (not a LeRobot policy directory)")
+        policy, pre, post = load_policy(path, "cpu")
+        cameras = [k for k in policy.config.input_features if k.startswith("observation.images.")]
+        size = int(policy.config.input_features[cameras[0]].shape[-1])
+        env = VitalSimEnv(args.task, "random", size)
+        episodes = [
+            reach_episode(env, policy, pre, post, args.seed + e, GOALS[args.task][e % 2], args.max_steps)
+            for e in range(args.episodes)
+        ]
+        env.close()
+        results[path] = {"summary": summarise_reach(episodes), "episodes": episodes}
+
+    print(f"\n{args.task}, {args.episodes} episodes per policy, seeds {args.seed}+, {args.max_steps} steps")
+    print(
+        "| policy | grasped % | median closest xy (cm) | median height there (cm) | median grasp step "
+        "| rank corr. start offset / closest |"
+    )
+    print("|---|---|---|---|---|---|")
+    for path, r in results.items():
+        s = r["summary"]
+        step = "-" if s["median_grasp_step"] is None else f"{s['median_grasp_step']:.0f}"
+        print(
+            f"| {path} | {s['grasped_pct']:.0f} | {s['median_closest_xy_cm']:.1f} | "
+            f"{s['median_height_at_closest_cm']:.1f} | {step} | {s['rho_offset_closest']:+.2f} |"
+        )
+    out = {
+        "machine": f"{platform.machine()} cpu, {args.threads} torch thread(s)",
+        "task": args.task,
+        "seeds": [args.seed, args.seed + args.episodes - 1],
+        "max_steps": args.max_steps,
+        "seconds": time.perf_counter() - started,
+        "policies": results,
+    }
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(out, indent=2))
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,28 @@
+# The insertion counterpart of wipe_bundle.yaml: 50 demonstrations, an 8000-step base policy (one cosine
+# schedule, about 2 hours of one core here), the joint world model with the tactile-only and vision-only
+# ablations of App. D, and the verifiers, all on the demonstrations alone; every method at 10 trials per
+# goal, and a self-contained steered-policy directory under bundle_dir.
+#   lerobot-vital-experiment --config_path=configs/experiment/insertion_bundle.yaml
+# Base policy and models on the two cores at once (the second process needs no base policy):
+#   lerobot-vital-experiment --config_path=configs/experiment/insertion_bundle.yaml --stages='[demos,base]'
+#   lerobot-vital-experiment --config_path=configs/experiment/insertion_bundle.yaml --stages='[demos,world_model,ablations,verifiers,eval_models]'
+root: outputs/vital_sim_insertion
+tasks: [insertion]
+stages: [demos, base, world_model, ablations, verifiers, eval_models, eval, report, bundle]
+methods: [base, visual_lookahead_8, visual_lookahead_16, tactile_sampling, tactile_guidance, naive_fusion, vital]
+image_size: 64
+num_demos: 50
+rollout_checkpoints: 0
+base_steps: 8000
+base_batch_size: 32
+base_save_freq: 250
+world_model_config: configs/world_model/sim.yaml
+world_model_ablations: [configs/world_model/sim_tactile_only.yaml, configs/world_model/sim_vision_only.yaml]
+world_model_args: [--num_val_episodes=10, --autoencoder.steps=300, --dynamics.steps=600]
+verifier_args: [--num_val_episodes=10]
+trials_per_goal: 10
+eval_jobs: 2
+num_candidates: 10
+num_threads: 1
+bundle_dir: checkpoints/vital_sim
+results_dir: benchmarks/results/insertion
