@@ -35,6 +35,11 @@ DEFAULT_QUALITY_MIX = {
     "insertion": {"good": 0.6, "misaligned": 0.4},
     "pipette": {"good": 0.55, "too_light": 0.15, "too_hard": 0.15, "too_early": 0.15},
 }
+# Speed of the first approach to a randomly placed object (1 = MAX_DELTA_POS per step): slow enough that
+# the approach spans several 8-action chunks, as a teleoperator's does, so the demonstrations hold the
+# visually servoed approach a chunked policy can imitate (at full speed it lands in one chunk, which the
+# policy must then aim open loop from the first frame).
+REACH_SPEED = 0.45
 # Pad force per metre of finger squeeze, measured on the coupled two-finger gripper (both fingers are
 # position actuated with kp = FINGER_KP; the joint equality shares the load).
 GRIP_STIFFNESS = scene.FINGER_KP
@@ -202,7 +207,7 @@ class ScriptedExpert:
         top = pos[2] + scene.PEG_HALF_LENGTH
         grasp_z = top - rng.uniform(0.010, 0.014)
         grip = grip_command(scene.PEG_RADIUS, rng.uniform(9.0, 12.0))
-        yield from self._goto([pos[0], pos[1], grasp_z + 0.05], yaw=0.0, grip=-1.0)
+        yield from self._goto([pos[0], pos[1], grasp_z + 0.05], yaw=0.0, grip=-1.0, speed=REACH_SPEED)
         yield from self._goto([pos[0], pos[1], grasp_z], speed=0.7)
         yield from self._hold(5, grip=grip)
         yield from self._goto(self._tcp() + [0, 0, 0.09], speed=0.8)

@@ -171,6 +171,31 @@ def test_tactile_imprint_grows_with_force():
     assert np.all(np.diff(areas) >= 0) and areas[-1] > 2 * areas[0]
 
 
+def test_insertion_approach_spans_several_chunks(envs):
+    """The expert closes in on a far peg over more than one 8-action chunk (a chunked policy imitating it
+    sees the peg again on the way), then grasps it."""
+    env = envs["insertion"]
+    far = 0
+    for seed in range(12):
+        expert = ScriptedExpert(env, "good", seed=seed)
+        obs, _ = env.reset(seed=seed)
+        expert.reset()
+        peg, tcp = env.task_logic.object_pos()[:2], env.data.site("tcp").xpos[:2].copy()
+        if np.abs(peg - tcp).max() < 0.05:
+            continue
+        far += 1
+        for step in range(150):
+            obs, *_ = env.step(expert.act(obs))
+            if np.linalg.norm(env.data.site("tcp").xpos[:2] - peg) < 0.005:
+                break
+        assert step > 10, f"seed {seed}: over a peg {100 * np.abs(peg - tcp).max():.1f} cm away in {step} steps"
+        while not env.task_logic.grasped and step < 150:
+            obs, *_ = env.step(expert.act(obs))
+            step += 1
+        assert env.task_logic.grasped, f"seed {seed}: the expert did not grasp the peg"
+    assert far >= 3
+
+
 def test_grip_force_reaches_the_gel(envs):
     """Closing harder on the peg raises the measured pad force and the imprint in the tactile image."""
     env = envs["insertion"]
