@@ -200,3 +200,38 @@ def summarise_reach(episodes: list[dict]) -> dict:
             statistics.median(e["grasp_step"] for e in episodes if e["grasped"]) if any(grasped) else None
         ),
     }
+
+
+def image_features(policy, batch: dict, camera: str, random_crop: bool = False) -> torch.Tensor:
+    """(B, 2K) spatial-softmax keypoints of a LeRobot diffusion policy's image encoder for one camera of a
+    preprocessed batch, with its eval-time centre crop or (``random_crop``) its training-time random one."""
+    encoder = policy.diffusion.rgb_encoder
+    if isinstance(encoder, torch.nn.ModuleList):  # use_separate_rgb_encoder_per_camera
+        encoder = encoder[list(policy.config.image_features).index(camera)]
+    x = batch[camera]
+    if encoder.resize is not None:
+        x = encoder.resize(x)
+    if encoder.do_crop:
+        x = encoder.maybe_random_crop(x) if random_crop else encoder.center_crop(x)
+    return torch.flatten(encoder.pool(encoder.backbone(x)), start_dim=1)
+
+
+def probe_position(features, positions, train_fraction: float = 2 / 3, ridge: float = 1.0) -> dict:
+    """How well a linear map of ``features`` (N, D) recovers ``positions`` (N, P): ridge regression on
+    standardised features fitted on the first ``train_fraction`` of the rows, median Euclidean error on the
+    rest, next to the error of always answering the training rows' mean position."""
+    x, y = np.asarray(features, np.float64), np.asarray(positions, np.float64)
+    if len(x) != len(y):
+        raise ValueError(f"features has {len(x)} rows, positions {len(y)}")
+    n = int(round(train_fraction * len(x)))
+    if not 2 <= n <= len(x) - 2:
+        raise ValueError(f"train_fraction={train_fraction} leaves {n} of {len(x)} rows for fitting")
+    mu, sd = x[:n].mean(0), x[:n].std(0) + 1e-6
+    design = np.c_[(x - mu) / sd, np.ones(len(x))]
+    w = np.linalg.solve(design[:n].T @ design[:n] + ridge * np.eye(design.shape[1]), design[:n].T @ y[:n])
+    return {
+        "median_error": float(np.median(np.linalg.norm(design[n:] @ w - y[n:], axis=1))),
+        "mean_baseline_error": float(np.median(np.linalg.norm(y[n:] - y[:n].mean(0), axis=1))),
+        "train": n,
+        "test": len(x) - n,
+    }

@@ -184,11 +184,13 @@ def test_insertion_approach_spans_several_chunks(envs):
         if np.abs(peg - tcp).max() < 0.05:
             continue
         far += 1
-        for step in range(150):
+        step = 0
+        while np.linalg.norm(env.data.site("tcp").xpos[:2] - peg) >= 0.005 and step < 150:
             obs, *_ = env.step(expert.act(obs))
-            if np.linalg.norm(env.data.site("tcp").xpos[:2] - peg) < 0.005:
-                break
-        assert step > 10, f"seed {seed}: over a peg {100 * np.abs(peg - tcp).max():.1f} cm away in {step} steps"
+            step += 1
+        assert step > 10, (
+            f"seed {seed}: over a peg {100 * np.abs(peg - tcp).max():.1f} cm away in {step} steps"
+        )
         while not env.task_logic.grasped and step < 150:
             obs, *_ = env.step(expert.act(obs))
             step += 1

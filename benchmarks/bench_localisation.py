@@ -1,0 +1,99 @@
+"""Does the base policy's image encoder see where the object is? A linear probe of its keypoints.
+
+For each given LeRobot diffusion-policy directory, this resets the simulated benchmark from fixed seeds,
+encodes the first frame of every camera with the policy's own ResNet and spatial softmax (its eval-time
+centre crop, and its training-time random crop), and fits a ridge regression from the keypoints to the
+object's start position on two thirds of the resets; it reports the median error on the rest, next to
+always answering the mean position. An error near that baseline means the features hold little of where
+the object is; a small error under the centre crop but a large one under the random crop means the
+training-time augmentation hides it from the policy while it learns.
+
+    python benchmarks/bench_localisation.py --task=insertion --policy_path <run>/checkpoints/004000/pretrained_model
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "--policy_path", nargs="+", required=True, help="LeRobot diffusion policy directories"
+    )
+    parser.add_argument("--task", default="insertion")
+    parser.add_argument("--resets", type=int, default=300, help="env resets (two thirds fit the probe)")
+    parser.add_argument("--seed", type=int, default=300000, help="first env seed")
+    parser.add_argument("--ridge", type=float, default=1.0)
+    parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "localisation.json"))
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+
+    from lerobot_vital.envs.tasks import GOALS
+    from lerobot_vital.envs.vital_sim_env import VitalSimEnv
+    from lerobot_vital.experiment.diagnostics import image_features, probe_position
+    from lerobot_vital.scripts.record_sim import load_policy, observation_batch
+
+    results, started, envs = {}, time.perf_counter(), {}
+    for path in args.policy_path:
+        if not (Path(path) / "config.json").is_file():
+            raise FileNotFoundError(f"--policy_path {path}: no config.json (not a LeRobot policy directory)")
+        policy, pre, _ = load_policy(path, "cpu")
+        if policy.config.type != "diffusion":
+            raise ValueError(f"--policy_path {path}: a {policy.config.type} policy, expected diffusion")
+        cameras = list(policy.config.image_features)
+        size = int(policy.config.image_features[cameras[0]].shape[-1])
+        if size not in envs:
+            env = VitalSimEnv(args.task, "random", size)
+            resets = []
+            for i in range(args.resets):
+                obs, _ = env.reset(seed=args.seed + i, options={"goal": GOALS[args.task][i % 2]})
+                resets.append((obs, 100 * env.unwrapped.task_logic.object_pos()[:2].copy()))
+            env.close()
+            envs[size] = resets
+        positions = np.array([p for _, p in envs[size]])
+        feats = {(cam, crop): [] for cam in cameras for crop in ("centre", "random")}
+        with torch.inference_mode():
+            for obs, _ in envs[size]:
+                batch = pre(observation_batch(obs, ""))
+                for cam, crop in feats:
+                    feats[cam, crop].append(image_features(policy, batch, cam, crop == "random")[0].numpy())
+        results[path] = {
+            f"{cam.removeprefix('observation.images.')}/{crop}": probe_position(
+                f, positions, ridge=args.ridge
+            )
+            for (cam, crop), f in feats.items()
+        }
+
+    print(f"\n{args.task}: object start position (cm) from the encoder's keypoints, {args.resets} resets")
+    print("| policy | camera / crop | probe median error (cm) | mean-position baseline (cm) |")
+    print("|---|---|---|---|")
+    for path, rows in results.items():
+        for key, r in rows.items():
+            print(f"| {path} | {key} | {r['median_error']:.2f} | {r['mean_baseline_error']:.2f} |")
+    out = {
+        "machine": f"{platform.machine()} cpu, {args.threads} torch thread(s)",
+        "task": args.task,
+        "seeds": [args.seed, args.seed + args.resets - 1],
+        "ridge": args.ridge,
+        "seconds": time.perf_counter() - started,
+        "policies": results,
+    }
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(out, indent=2))
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
