@@ -6,7 +6,11 @@ centre crop, and its training-time random crop), and fits a ridge regression fro
 object's start position on two thirds of the resets; it reports the median error on the rest, next to
 always answering the mean position. An error near that baseline means the features hold little of where
 the object is; a small error under the centre crop but a large one under the random crop means the
-training-time augmentation hides it from the policy while it learns.
+training-time augmentation hides it from the policy while it learns. It also runs the policy's first
+action chunk from the first ``--chunk_resets`` resets and reports the median cosine between the chunk's mean
+horizontal motion and the direction from the gripper to the object (near 1: the chunk heads for the
+object), next to that of always heading where the object usually is (what a chunk that ignores the
+images scores at best).
 
     python benchmarks/bench_localisation.py --task=insertion --policy_path <run>/checkpoints/004000/pretrained_model
 """
@@ -34,6 +38,7 @@ def main() -> None:
     parser.add_argument("--resets", type=int, default=300, help="env resets (two thirds fit the probe)")
     parser.add_argument("--seed", type=int, default=300000, help="first env seed")
     parser.add_argument("--ridge", type=float, default=1.0)
+    parser.add_argument("--chunk_resets", type=int, default=40, help="resets whose first chunk is run")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "localisation.json"))
     args = parser.parse_args()
@@ -49,7 +54,8 @@ def main() -> None:
     for path in args.policy_path:
         if not (Path(path) / "config.json").is_file():
             raise FileNotFoundError(f"--policy_path {path}: no config.json (not a LeRobot policy directory)")
-        policy, pre, _ = load_policy(path, "cpu")
+        policy, pre, post = load_policy(path, "cpu")
+        n_act = policy.config.n_action_steps
         if policy.config.type != "diffusion":
             raise ValueError(f"--policy_path {path}: a {policy.config.type} policy, expected diffusion")
         cameras = list(policy.config.image_features)
@@ -59,21 +65,36 @@ def main() -> None:
             resets = []
             for i in range(args.resets):
                 obs, _ = env.reset(seed=args.seed + i, options={"goal": GOALS[args.task][i % 2]})
-                resets.append((obs, 100 * env.unwrapped.task_logic.object_pos()[:2].copy()))
+                tcp = env.unwrapped.data.site("tcp").xpos[:2]
+                obj = env.unwrapped.task_logic.object_pos()[:2]
+                resets.append((obs, 100 * obj.copy(), (obj - tcp).copy()))
             env.close()
             envs[size] = resets
-        positions = np.array([p for _, p in envs[size]])
+        positions = np.array([p for _, p, _ in envs[size]])
         feats = {(cam, crop): [] for cam in cameras for crop in ("centre", "random")}
+        cosines = []
+        to_objects = np.array([t for _, _, t in envs[size][: args.chunk_resets]])
+        usual = to_objects.mean(axis=0)  # a chunk that always heads where the object usually is
+        usual_cos = to_objects @ usual / (np.linalg.norm(to_objects, axis=1) * np.linalg.norm(usual) + 1e-9)
         with torch.inference_mode():
-            for obs, _ in envs[size]:
+            for i, (obs, _, to_object) in enumerate(envs[size]):
                 batch = pre(observation_batch(obs, ""))
                 for cam, crop in feats:
                     feats[cam, crop].append(image_features(policy, batch, cam, crop == "random")[0].numpy())
+                if i < args.chunk_resets:
+                    policy.reset()
+                    chunk = [post(policy.select_action(dict(batch)))[0, :2].numpy() for _ in range(n_act)]
+                    move = np.mean(chunk, axis=0)
+                    norm = np.linalg.norm(move) * np.linalg.norm(to_object) + 1e-9
+                    cosines.append(float(move @ to_object / norm))
         results[path] = {
             f"{cam.removeprefix('observation.images.')}/{crop}": probe_position(
                 f, positions, ridge=args.ridge
             )
             for (cam, crop), f in feats.items()
+        } | {
+            "first_chunk_cosine_median": float(np.median(cosines)) if cosines else None,
+            "usual_direction_cosine_median": float(np.median(usual_cos)) if cosines else None,
         }
 
     print(f"\n{args.task}: object start position (cm) from the encoder's keypoints, {args.resets} resets")
@@ -81,7 +102,16 @@ def main() -> None:
     print("|---|---|---|---|")
     for path, rows in results.items():
         for key, r in rows.items():
-            print(f"| {path} | {key} | {r['median_error']:.2f} | {r['mean_baseline_error']:.2f} |")
+            if isinstance(r, dict):
+                print(f"| {path} | {key} | {r['median_error']:.2f} | {r['mean_baseline_error']:.2f} |")
+    print(
+        "\n| policy | median cosine, first chunk's motion / direction to the object "
+        "| same, always heading where the object usually is |\n|---|---|---|"
+    )
+    for path, rows in results.items():
+        cos, usual = rows["first_chunk_cosine_median"], rows["usual_direction_cosine_median"]
+        if cos is not None:
+            print(f"| {path} | {cos:+.2f} | {usual:+.2f} |")
     out = {
         "machine": f"{platform.machine()} cpu, {args.threads} torch thread(s)",
         "task": args.task,
