@@ -1,7 +1,8 @@
-# The insertion counterpart of wipe_bundle.yaml: 50 demonstrations, an 8000-step base policy (one cosine
-# schedule, about 2 hours of one core here), the joint world model with the tactile-only and vision-only
-# ablations of App. D, and the verifiers, all on the demonstrations alone; every method at 10 trials per
-# goal, and a self-contained steered-policy directory under bundle_dir.
+# The insertion counterpart of wipe_bundle.yaml: 50 demonstrations, a 4000-step base policy (one cosine
+# schedule, about an hour of one core here) trained without the random-crop augmentation (at 48 x 48 a
+# shift of up to 6 px hides where the peg is: benchmarks/bench_localisation.py), the joint world model
+# with the tactile-only and vision-only ablations of App. D, and the verifiers, all on the demonstrations
+# alone; every method at 10 trials per goal, and a self-contained steered-policy directory under bundle_dir.
 #   lerobot-vital-experiment --config_path=configs/experiment/insertion_bundle.yaml
 # Base policy and models on the two cores at once (the second process needs no base policy):
 #   lerobot-vital-experiment --config_path=configs/experiment/insertion_bundle.yaml --stages='[demos,base]'
@@ -13,7 +14,8 @@ methods: [base, visual_lookahead_8, visual_lookahead_16, tactile_sampling, tacti
 image_size: 64
 num_demos: 50
 rollout_checkpoints: 0
-base_steps: 8000
+base_steps: 4000
+base_args: [--policy.crop_ratio=1.0]
 base_batch_size: 32
 base_save_freq: 250
 world_model_config: configs/world_model/sim.yaml
