@@ -83,6 +83,7 @@ def main() -> None:
                     feats[cam, crop].append(image_features(policy, batch, cam, crop == "random")[0].numpy())
                 if i < args.chunk_resets:
                     policy.reset()
+                    torch.manual_seed(args.seed + i)
                     chunk = [post(policy.select_action(dict(batch)))[0, :2].numpy() for _ in range(n_act)]
                     move = np.mean(chunk, axis=0)
                     norm = np.linalg.norm(move) * np.linalg.norm(to_object) + 1e-9

@@ -58,13 +58,15 @@ def run_steered_episode(
     """Run one episode with ``policy``; call ``on_steer`` before the first action of every new chunk.
 
     ``policy`` may be any LeRobot policy (only a steered one reports steering steps). ``stop(step, info)``,
-    called after every env step, ends the episode early when it returns True. Returns the executed raw
+    called after every env step, ends the episode early when it returns True. Torch's generator is seeded
+    with ``seed`` too, so the policy's noise draws repeat with the episode. Returns the executed raw
     actions and the final info.
     """
     from lerobot_vital.scripts.record_sim import observation_batch
 
     obs, info = env.reset(seed=seed, options={"goal": goal})
     policy.reset()
+    torch.manual_seed(seed)
     prefix: list[np.ndarray] = []
     steered = hasattr(policy, "last_steering")
     while True:

@@ -57,3 +57,24 @@ def test_the_expert_grasps_and_a_policy_that_stays_put_does_not():
     assert summary["grasped_pct"] == 0 and summary["median_grasp_step"] is None
     # staying put misses by more the further the object starts from the middle: not localised
     assert summary["rho_offset_closest"] > 0.7
+
+
+class NoisyPolicy:
+    """Random actions from torch's generator, like a diffusion policy's noise draws."""
+
+    def reset(self):
+        pass
+
+    def select_action(self, batch):
+        return torch.randn(1, 7).clamp(-1, 1)
+
+
+def test_episodes_repeat_their_policy_noise_with_the_seed():
+    env = VitalSimEnv("insertion", image_size=16)
+    runs = [
+        reach_episode(env, NoisyPolicy(), identity, identity, seed=s, goal="left", max_steps=12)
+        for s in (3, 3, 4)
+    ]
+    env.close()
+    assert runs[0]["closest_xy_cm"] == runs[1]["closest_xy_cm"]
+    assert runs[0]["closest_xy_cm"] != runs[2]["closest_xy_cm"]
