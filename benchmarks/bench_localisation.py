@@ -18,8 +18,6 @@ images scores at best).
 from __future__ import annotations
 
 import argparse
-import json
-import platform
 import time
 from pathlib import Path
 
@@ -47,7 +45,7 @@ def main() -> None:
 
     from lerobot_vital.envs.tasks import GOALS
     from lerobot_vital.envs.vital_sim_env import VitalSimEnv
-    from lerobot_vital.experiment.diagnostics import image_features, probe_position
+    from lerobot_vital.experiment.diagnostics import image_features, probe_position, write_policy_results
     from lerobot_vital.scripts.record_sim import load_policy, observation_batch
 
     results, started, envs = {}, time.perf_counter(), {}
@@ -113,17 +111,7 @@ def main() -> None:
         cos, usual = rows["first_chunk_cosine_median"], rows["usual_direction_cosine_median"]
         if cos is not None:
             print(f"| {path} | {cos:+.2f} | {usual:+.2f} |")
-    out = {
-        "machine": f"{platform.machine()} cpu, {args.threads} torch thread(s)",
-        "task": args.task,
-        "seeds": [args.seed, args.seed + args.resets - 1],
-        "ridge": args.ridge,
-        "seconds": time.perf_counter() - started,
-        "policies": results,
-    }
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(out, indent=2))
-    print(f"wrote {args.out}")
+    write_policy_results(args, args.resets, time.perf_counter() - started, results, ridge=args.ridge)
 
 
 if __name__ == "__main__":

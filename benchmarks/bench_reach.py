@@ -15,8 +15,6 @@ further the object starts from where it usually is (a policy that has not learnt
 from __future__ import annotations
 
 import argparse
-import json
-import platform
 import time
 from pathlib import Path
 
@@ -39,7 +37,7 @@ def main() -> None:
 
     from lerobot_vital.envs.tasks import GOALS
     from lerobot_vital.envs.vital_sim_env import VitalSimEnv
-    from lerobot_vital.experiment.diagnostics import reach_episode, summarise_reach
+    from lerobot_vital.experiment.diagnostics import reach_episode, summarise_reach, write_policy_results
     from lerobot_vital.scripts.record_sim import load_policy
 
     results, started = {}, time.perf_counter()
@@ -70,17 +68,9 @@ def main() -> None:
             f"| {path} | {s['grasped_pct']:.0f} | {s['median_closest_xy_cm']:.1f} | "
             f"{s['median_height_at_closest_cm']:.1f} | {step} | {s['rho_offset_closest']:+.2f} |"
         )
-    out = {
-        "machine": f"{platform.machine()} cpu, {args.threads} torch thread(s)",
-        "task": args.task,
-        "seeds": [args.seed, args.seed + args.episodes - 1],
-        "max_steps": args.max_steps,
-        "seconds": time.perf_counter() - started,
-        "policies": results,
-    }
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(out, indent=2))
-    print(f"wrote {args.out}")
+    write_policy_results(
+        args, args.episodes, time.perf_counter() - started, results, max_steps=args.max_steps
+    )
 
 
 if __name__ == "__main__":

@@ -132,9 +132,28 @@ def write_results(args, seconds: float, episodes: list, summary: dict, steps: li
         "summary": summary,
         "steps": steps,
     }
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(results, indent=2))
-    print(f"wrote {args.out}")
+    return _write_json(args.out, results)
+
+
+def write_policy_results(args, count: int, seconds: float, policies: dict, **fields) -> dict:
+    """Write the JSON of a benchmark that runs each of ``args.policy_path`` (``bench_reach.py``,
+    ``bench_localisation.py``) to ``args.out``: machine, task, the ``count`` seeds from ``args.seed``,
+    ``fields``, the duration, then the per-policy results; returns it."""
+    results = {
+        "machine": f"{platform.machine()} cpu, {args.threads} torch thread(s)",
+        "task": args.task,
+        "seeds": [args.seed, args.seed + count - 1],
+        **fields,
+        "seconds": seconds,
+        "policies": policies,
+    }
+    return _write_json(args.out, results)
+
+
+def _write_json(out: str, results: dict) -> dict:
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    Path(out).write_text(json.dumps(results, indent=2))
+    print(f"wrote {out}")
     return results
 
 
