@@ -45,19 +45,20 @@ def main() -> None:
 
     from lerobot_vital.envs.tasks import GOALS
     from lerobot_vital.envs.vital_sim_env import VitalSimEnv
-    from lerobot_vital.experiment.diagnostics import image_features, probe_position, write_policy_results
-    from lerobot_vital.scripts.record_sim import load_policy, observation_batch
+    from lerobot_vital.experiment.diagnostics import (
+        image_features,
+        load_policy_dir,
+        probe_position,
+        write_policy_results,
+    )
+    from lerobot_vital.scripts.record_sim import observation_batch
 
     results, started, envs = {}, time.perf_counter(), {}
     for path in args.policy_path:
-        if not (Path(path) / "config.json").is_file():
-            raise FileNotFoundError(f"--policy_path {path}: no config.json (not a LeRobot policy directory)")
-        policy, pre, post = load_policy(path, "cpu")
-        n_act = policy.config.n_action_steps
+        policy, pre, post, size = load_policy_dir(path)
         if policy.config.type != "diffusion":
             raise ValueError(f"--policy_path {path}: a {policy.config.type} policy, expected diffusion")
-        cameras = list(policy.config.image_features)
-        size = int(policy.config.image_features[cameras[0]].shape[-1])
+        cameras, n_act = list(policy.config.image_features), policy.config.n_action_steps
         if size not in envs:
             env = VitalSimEnv(args.task, "random", size)
             resets = []

@@ -37,16 +37,16 @@ def main() -> None:
 
     from lerobot_vital.envs.tasks import GOALS
     from lerobot_vital.envs.vital_sim_env import VitalSimEnv
-    from lerobot_vital.experiment.diagnostics import reach_episode, summarise_reach, write_policy_results
-    from lerobot_vital.scripts.record_sim import load_policy
+    from lerobot_vital.experiment.diagnostics import (
+        load_policy_dir,
+        reach_episode,
+        summarise_reach,
+        write_policy_results,
+    )
 
     results, started = {}, time.perf_counter()
     for path in args.policy_path:
-        if not (Path(path) / "config.json").is_file():
-            raise FileNotFoundError(f"--policy_path {path}: no config.json (not a LeRobot policy directory)")
-        policy, pre, post = load_policy(path, "cpu")
-        cameras = [k for k in policy.config.input_features if k.startswith("observation.images.")]
-        size = int(policy.config.input_features[cameras[0]].shape[-1])
+        policy, pre, post, size = load_policy_dir(path)
         env = VitalSimEnv(args.task, "random", size)
         episodes = [
             reach_episode(env, policy, pre, post, args.seed + e, GOALS[args.task][e % 2], args.max_steps)

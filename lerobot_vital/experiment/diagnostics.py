@@ -35,6 +35,19 @@ def load_steered(policy_path: str, mode: str = "vital", **overrides):
     return policy, pre, post
 
 
+def load_policy_dir(path: str):
+    """(policy, preprocessor, postprocessor, image size) of a LeRobot policy directory given as
+    ``--policy_path`` (a ``lerobot-train`` checkpoint or a ``vital_steered`` policy), on the CPU; the image
+    size is that of its cameras, which the simulated benchmark must render at."""
+    from lerobot_vital.scripts.record_sim import load_policy
+
+    if not (Path(path) / "config.json").is_file():
+        raise FileNotFoundError(f"--policy_path {path}: no config.json (not a LeRobot policy directory)")
+    policy, pre, post = load_policy(path, "cpu")
+    cameras = [k for k in policy.config.input_features if k.startswith("observation.images.")]
+    return policy, pre, post, int(policy.config.input_features[cameras[0]].shape[-1])
+
+
 def policy_image_size(policy) -> int:
     """Image size of the steered policy's verifier camera (the env must render at that size)."""
     return int(policy.base.config.input_features[policy.config.verifier_camera].shape[-1])

@@ -38,3 +38,14 @@ def test_image_features_use_the_eval_crop_unless_told_otherwise():
         assert not torch.equal(centre, image_features(policy, batch, WRIST))
         shifted = [image_features(policy, batch, FRONT, random_crop=True) for _ in range(4)]
     assert any(not torch.allclose(s, centre) for s in shifted)
+
+
+def test_policy_directories_load_with_their_image_size(tmp_path):
+    from lerobot_vital.experiment.base_policy import save_untrained_policy
+    from lerobot_vital.experiment.diagnostics import load_policy_dir
+
+    with pytest.raises(FileNotFoundError, match=f"--policy_path {tmp_path}: no config.json"):
+        load_policy_dir(str(tmp_path))
+    save_untrained_policy(make_sim_diffusion_config(32), tmp_path / "policy")
+    policy, pre, post, size = load_policy_dir(str(tmp_path / "policy"))
+    assert size == 32 and policy.config.type == "diffusion" and callable(pre) and callable(post)
