@@ -81,6 +81,7 @@ class Steerer:
         lookahead_horizon: int = 16,
         edit_steps: int = 4,
         guidance_scale: float = 10.0,
+        guidance_steps: int = 4,
         verifier_camera: str = "observation.images.front",
         min_visual_spread: float = 0.0,
     ) -> None:
@@ -104,6 +105,10 @@ class Steerer:
         self.scheduler = make_edit_scheduler(
             dict(sampler.model.noise_scheduler.config), sampler.num_inference_steps
         )
+        num_steps = len(self.scheduler.timesteps)
+        if mode == "tactile_guidance" and not 0 <= guidance_steps <= num_steps:
+            raise ValueError(f"guidance_steps={guidance_steps} must be in [0, num_inference_steps={num_steps}]")
+        self.guidance_steps = guidance_steps or num_steps
 
     # ----------------------------------------------------------------------------------------------
     def _unet_fn(self, global_cond: Tensor):
@@ -205,15 +210,15 @@ class Steerer:
             latents = self.world_model.encode(raw_observation)
 
         if mode == "tactile_guidance":
+            unet_fn, timesteps = self._unet_fn(global_cond), self.scheduler.timesteps
+            split = len(timesteps) - self.guidance_steps
+            sample = noise * self.scheduler.init_noise_sigma
+            with timer.stage("sampling"):
+                sample, _ = guided_denoise(self.scheduler, unet_fn, sample, timesteps[:split])
             with timer.stage("tactile_verification"):
                 reward_fn = self._tactile_reward_fn(latents, tactile_texts)
                 actions, rewards = guided_denoise(
-                    self.scheduler,
-                    self._unet_fn(global_cond),
-                    noise * self.scheduler.init_noise_sigma,
-                    self.scheduler.timesteps,
-                    reward_fn,
-                    self.guidance_scale,
+                    self.scheduler, unet_fn, sample, timesteps[split:], reward_fn, self.guidance_scale
                 )
             return SteeringResult(actions=sel(actions), chosen=[0] * batch, edit_rewards=rewards)
 

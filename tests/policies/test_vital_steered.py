@@ -166,6 +166,24 @@ def test_tactile_guidance_and_sampling_run(tiny_policy_dir):
     assert rec["chosen"] == max(range(4), key=lambda i: rec["tactile_rewards"][i])
 
 
+def test_tactile_guidance_steps(tiny_policy_dir):
+    """guidance_steps guides only the last K DDIM steps: K gradient evaluations, and with lambda 0 the
+    same chunk as the unguided base policy on the same noise."""
+    steps = {}
+    for k in (0, 4):
+        policy = _policy(tiny_policy_dir, mode="tactile_guidance", guidance_steps=k)
+        policy.predict_action_chunk(_batch())
+        steps[k] = len(policy.trace[-1]["edit_rewards"])
+    assert steps == {0: policy.sampler.num_inference_steps, 4: 4}
+    unguided = _policy(tiny_policy_dir, mode="tactile_guidance", guidance_steps=4, guidance_scale=0.0)
+    base = _policy(tiny_policy_dir, mode="base")
+    assert torch.allclose(unguided.predict_action_chunk(_batch()), base.predict_action_chunk(_batch()), atol=1e-5)
+    with pytest.raises(ValueError, match="guidance_steps"):
+        _policy(tiny_policy_dir, mode="tactile_guidance", guidance_steps=99)
+    with pytest.raises(ValueError, match="policy.guidance_steps"):
+        VitalSteeredConfig(base_policy_path=str(tiny_policy_dir), guidance_steps=-1)
+
+
 def test_seeded_determinism_and_reset(tiny_policy_dir):
     def episodes(policy):
         out = []

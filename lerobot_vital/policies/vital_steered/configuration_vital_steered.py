@@ -41,6 +41,11 @@ class VitalSteeredConfig(PreTrainedConfig):
             ``n_action_steps`` (h). 8 and 16 are the paper's visual lookahead baselines.
         edit_steps: K, how many of the last DDIM inference steps the tactile edit re-runs.
         guidance_scale: lambda, the scale of the unit-normalised tactile gradient.
+        guidance_steps: ``tactile_guidance`` only: how many of the last DDIM inference steps of its
+            denoising from pure noise are guided; the earlier ones run unguided, as guidance below a start
+            timestep in Latent Policy Barrier. The default 4 is the paper's K, so the baseline guides as many
+            steps, as strongly, as ViTaL's edit does. 0 guides every step (DynaGuide-style); on the
+            simulated insertion task that never grasped, where 4 grasped as often as the base policy.
         phase_threshold: visual reward in [0, 1] that advances a phase whose plan gives no explicit rule.
         min_visual_spread: visual scores spread over the candidates (max - min) by less than this are
             taken as uninformative: visual lookahead and ViTaL execute the first sample, a plain
@@ -68,6 +73,7 @@ class VitalSteeredConfig(PreTrainedConfig):
     lookahead_horizon: int = 16
     edit_steps: int = 4
     guidance_scale: float = 10.0
+    guidance_steps: int = 4
     phase_threshold: float = 0.7
     min_visual_spread: float = 0.0
     verifier_camera: str = "observation.images.front"
@@ -93,6 +99,8 @@ class VitalSteeredConfig(PreTrainedConfig):
             raise ValueError(f"policy.num_candidates must be >= 1, got {self.num_candidates}")
         if self.edit_steps < 0:
             raise ValueError(f"policy.edit_steps must be >= 0, got {self.edit_steps}")
+        if self.guidance_steps < 0:
+            raise ValueError(f"policy.guidance_steps must be >= 0, got {self.guidance_steps}")
         if self.guidance_scale < 0:
             raise ValueError(f"policy.guidance_scale must be >= 0, got {self.guidance_scale}")
         if self.lookahead_horizon < 1:

@@ -145,6 +145,7 @@ class VitalSteeredPolicy(PreTrainedPolicy):
             lookahead_horizon=config.lookahead_horizon,
             edit_steps=config.edit_steps,
             guidance_scale=config.guidance_scale,
+            guidance_steps=config.guidance_steps,
             verifier_camera=config.verifier_camera,
             min_visual_spread=config.min_visual_spread,
         )
