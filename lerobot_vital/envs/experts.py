@@ -35,7 +35,8 @@ DEFAULT_QUALITY_MIX = {
     "insertion": {"good": 0.6, "misaligned": 0.4},
     "pipette": {"good": 0.55, "too_light": 0.15, "too_hard": 0.15, "too_early": 0.15},
 }
-# Speed of the first approach to a randomly placed object (1 = MAX_DELTA_POS per step): slow enough that
+# Speed of the first approach to a randomly placed object (the peg, the pipette's bulb; 1 = MAX_DELTA_POS
+# per step): slow enough that
 # the approach spans several 8-action chunks, as a teleoperator's does, so the demonstrations hold the
 # visually servoed approach a chunked policy can imitate (at full speed it lands in one chunk, which the
 # policy must then aim open loop from the first frame).
@@ -246,7 +247,7 @@ class ScriptedExpert:
         }.get(self.quality, rng.uniform(11.0, 14.0))
         squeeze = grip_command(half_width, squeeze_force)
         transit = 0.09
-        yield from self._goto([bulb[0], bulb[1], bulb[2] + 0.05], yaw=0.0, grip=-1.0)
+        yield from self._goto([bulb[0], bulb[1], bulb[2] + 0.05], yaw=0.0, grip=-1.0, speed=REACH_SPEED)
         yield from self._goto([bulb[0], bulb[1], bulb[2] + rng.uniform(-0.002, 0.002)], speed=0.7)
         yield from self._hold(5, grip=hold)
         yield from self._goto(self._tcp() + [0, 0, transit], speed=0.8)

@@ -107,7 +107,9 @@ class Steerer:
         )
         num_steps = len(self.scheduler.timesteps)
         if mode == "tactile_guidance" and not 0 <= guidance_steps <= num_steps:
-            raise ValueError(f"guidance_steps={guidance_steps} must be in [0, num_inference_steps={num_steps}]")
+            raise ValueError(
+                f"guidance_steps={guidance_steps} must be in [0, num_inference_steps={num_steps}]"
+            )
         self.guidance_steps = guidance_steps or num_steps
 
     # ----------------------------------------------------------------------------------------------

@@ -171,30 +171,31 @@ def test_tactile_imprint_grows_with_force():
     assert np.all(np.diff(areas) >= 0) and areas[-1] > 2 * areas[0]
 
 
-def test_insertion_approach_spans_several_chunks(envs):
-    """The expert closes in on a far peg over more than one 8-action chunk (a chunked policy imitating it
-    sees the peg again on the way), then grasps it."""
-    env = envs["insertion"]
+@pytest.mark.parametrize(("task", "far_m", "min_steps"), [("insertion", 0.05, 10), ("pipette", 0.04, 8)])
+def test_first_approach_spans_several_chunks(envs, task, far_m, min_steps):
+    """The expert closes in on a far object (the peg, the bulb) over more than one 8-action chunk (a
+    chunked policy imitating it sees the object again on the way), then grasps it."""
+    env = envs[task]
     far = 0
-    for seed in range(12):
+    for seed in range(24):
         expert = ScriptedExpert(env, "good", seed=seed)
         obs, _ = env.reset(seed=seed)
         expert.reset()
-        peg, tcp = env.task_logic.object_pos()[:2], env.data.site("tcp").xpos[:2].copy()
-        if np.abs(peg - tcp).max() < 0.05:
+        target, tcp = env.task_logic.object_pos()[:2], env.data.site("tcp").xpos[:2].copy()
+        if np.abs(target - tcp).max() < far_m:
             continue
         far += 1
         step = 0
-        while np.linalg.norm(env.data.site("tcp").xpos[:2] - peg) >= 0.005 and step < 150:
+        while np.linalg.norm(env.data.site("tcp").xpos[:2] - target) >= 0.005 and step < 150:
             obs, *_ = env.step(expert.act(obs))
             step += 1
-        assert step > 10, (
-            f"seed {seed}: over a peg {100 * np.abs(peg - tcp).max():.1f} cm away in {step} steps"
+        assert step > min_steps, (
+            f"seed {seed}: over a {task} object {100 * np.abs(target - tcp).max():.1f} cm away in {step} steps"
         )
         while not env.task_logic.grasped and step < 150:
             obs, *_ = env.step(expert.act(obs))
             step += 1
-        assert env.task_logic.grasped, f"seed {seed}: the expert did not grasp the peg"
+        assert env.task_logic.grasped, f"seed {seed}: the expert did not grasp the {task} object"
     assert far >= 3
 
 

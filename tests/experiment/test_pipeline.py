@@ -13,7 +13,16 @@ ROOT = Path(__file__).parents[2]
 
 @pytest.mark.parametrize(
     "name",
-    ["paper", "quickstart", "wipe_bundle", "insertion_bundle", "wipe_rollouts", "verifiers_demos", "cpu"],
+    [
+        "paper",
+        "quickstart",
+        "wipe_bundle",
+        "insertion_bundle",
+        "pipette_bundle",
+        "wipe_rollouts",
+        "verifiers_demos",
+        "cpu",
+    ],
 )
 def test_shipped_experiment_configs_parse(name):
     cfg = draccus.parse(

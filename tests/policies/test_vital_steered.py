@@ -177,7 +177,9 @@ def test_tactile_guidance_steps(tiny_policy_dir):
     assert steps == {0: policy.sampler.num_inference_steps, 4: 4}
     unguided = _policy(tiny_policy_dir, mode="tactile_guidance", guidance_steps=4, guidance_scale=0.0)
     base = _policy(tiny_policy_dir, mode="base")
-    assert torch.allclose(unguided.predict_action_chunk(_batch()), base.predict_action_chunk(_batch()), atol=1e-5)
+    assert torch.allclose(
+        unguided.predict_action_chunk(_batch()), base.predict_action_chunk(_batch()), atol=1e-5
+    )
     with pytest.raises(ValueError, match="guidance_steps"):
         _policy(tiny_policy_dir, mode="tactile_guidance", guidance_steps=99)
     with pytest.raises(ValueError, match="policy.guidance_steps"):
