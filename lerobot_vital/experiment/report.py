@@ -32,12 +32,11 @@ def read_jsonl(path: Path) -> list[dict]:
 
 def method_success(tr: TaskRun, method: str) -> dict | None:
     """Overall / visual / contact success over both goals of a task, or None if not evaluated."""
+    if not evaluated(tr, method):
+        return None
     episodes = []
     for goal in GOALS[tr.task]:
-        out = tr.eval_dir(method, goal)
-        if not (out / "eval_info.json").is_file():
-            return None
-        episodes += read_jsonl(Path(f"{out}.episodes.jsonl"))
+        episodes += read_jsonl(Path(f"{tr.eval_dir(method, goal)}.episodes.jsonl"))
     if not episodes:
         return None
     n = len(episodes)
@@ -64,8 +63,15 @@ def method_success(tr: TaskRun, method: str) -> dict | None:
     return row
 
 
+def evaluated(tr: TaskRun, method: str) -> bool:
+    """Whether every goal of ``method`` finished its lerobot-eval run (an interrupted one is left out)."""
+    return all((tr.eval_dir(method, goal) / "eval_info.json").is_file() for goal in GOALS[tr.task])
+
+
 def method_runtime(tr: TaskRun, method: str) -> dict | None:
-    """Median milliseconds per stage over all steering steps of a method."""
+    """Median milliseconds per stage over all steering steps of a method, or None if not evaluated."""
+    if not evaluated(tr, method):
+        return None
     records = []
     for goal in GOALS[tr.task]:
         records += read_jsonl(Path(f"{tr.eval_dir(method, goal)}.trace.jsonl"))
@@ -102,7 +108,7 @@ def copy_videos(cfg: ExperimentConfig, results: Path, per_goal: int = 1) -> dict
     out: dict[str, list[str]] = {}
     for task in cfg.tasks:
         tr = TaskRun(cfg, task)
-        for method in METHODS:
+        for method in (m for m in METHODS if evaluated(tr, m)):
             for goal_dir in sorted(tr.method_dir(method).glob("*/")):
                 videos = sorted(goal_dir.glob("videos/**/*.mp4"), key=lambda p: (len(p.name), p.name))
                 for i, video in enumerate(videos[:per_goal]):

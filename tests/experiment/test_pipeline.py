@@ -125,6 +125,15 @@ def test_report_aggregates_episode_logs_and_traces(tmp_path):
         videos.mkdir(parents=True)
         for i in (10, 2, 1):  # lerobot-eval numbers episodes without padding
             (videos / f"eval_episode_{i}.mp4").write_bytes(f"{goal}{i}".encode())
+    # an interrupted evaluation (one goal without eval_info.json) is left out of every table and the videos
+    for goal in ("orange", "black"):
+        out = tr.eval_dir("naive_fusion", goal)
+        (out / "videos").mkdir(parents=True)
+        (out / "videos" / "eval_episode_0.mp4").write_bytes(b"partial")
+        Path(f"{out}.episodes.jsonl").write_text(json.dumps({"is_success": 1}) + "\n")
+        Path(f"{out}.trace.jsonl").write_text(json.dumps({"timing_ms": {"total": 5.0}}) + "\n")
+    (tr.eval_dir("naive_fusion", "orange") / "eval_info.json").write_text("{}")
+    assert method_success(tr, "naive_fusion") is None and method_runtime(tr, "naive_fusion") is None
     row = method_success(tr, "vital")
     assert row["n"] == 8 and row["overall"] == 50.0 and row["visual"] == 75.0 and row["contact"] == 62.5
     assert row["progress"] == pytest.approx(31.25)  # mean final progress, %
