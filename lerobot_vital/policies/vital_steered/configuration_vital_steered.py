@@ -45,7 +45,7 @@ class VitalSteeredConfig(PreTrainedConfig):
             denoising from pure noise are guided; the earlier ones run unguided, as guidance below a start
             timestep in Latent Policy Barrier. The default 4 is the paper's K, so the baseline guides as many
             steps, as strongly, as ViTaL's edit does. 0 guides every step (DynaGuide-style); on the
-            simulated insertion task that never grasped, where 4 grasped as often as the base policy.
+            simulated insertion task that grasped the peg in 0 of 20 trials, 4 in 8 (the base policy 12).
         phase_threshold: visual reward in [0, 1] that advances a phase whose plan gives no explicit rule.
         min_visual_spread: visual scores spread over the candidates (max - min) by less than this are
             taken as uninformative: visual lookahead and ViTaL execute the first sample, a plain
