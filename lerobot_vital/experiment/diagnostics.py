@@ -6,7 +6,8 @@ steering step a callback sees the executed prefix and the policy's ``last_steeri
 :mod:`lerobot_vital.envs.branching` to measure what the candidates or the edit would really have done.
 The benchmarks ``bench_selection.py`` (visual mode selection) and ``bench_editing.py`` (tactile editing)
 are built on this; ``bench_reach.py`` runs plain base-policy checkpoints through the same loop to see
-whether they reach and grasp the object at all.
+whether they reach and grasp the object at all, and ``bench_alignment.py`` measures how well aligned the
+peg is when it comes down on a hole (insertion).
 """
 
 from __future__ import annotations
@@ -23,6 +24,23 @@ import torch
 
 #: on_steer(prefix (executed raw actions so far), last_steering dict of the policy)
 SteerCallback = Callable[[list[np.ndarray], dict], None]
+
+
+class ExpertPolicy:
+    """A scripted expert (:class:`~lerobot_vital.envs.experts.ScriptedExpert`) behind the calls these
+    diagnostics make of a LeRobot policy (``reset``, ``select_action``), as a reference row; use it with
+    identity pre- and postprocessors."""
+
+    def __init__(self, env, quality: str = "good", seed: int = 0):
+        from lerobot_vital.envs.experts import ScriptedExpert
+
+        self.expert = ScriptedExpert(env, quality, seed=seed)
+
+    def reset(self) -> None:
+        self.expert.reset()
+
+    def select_action(self, batch) -> torch.Tensor:
+        return torch.from_numpy(np.asarray(self.expert.act(), np.float32))[None]
 
 
 def load_steered(policy_path: str, mode: str = "vital", **overrides):
@@ -233,6 +251,103 @@ def summarise_reach(episodes: list[dict]) -> dict:
         "median_grasp_step": (
             statistics.median(e["grasp_step"] for e in episodes if e["grasped"]) if any(grasped) else None
         ),
+    }
+
+
+def alignment_episode(env, policy, pre, post, seed: int, goal: str) -> dict:
+    """Insertion: how well aligned the held peg is when it first comes down on a top hole.
+
+    Runs a whole episode. The attempt is the first step at which the grasped peg's bottom is less than
+    2 mm above the fixture top (and not below the holes' floor: on the table) within ``NEAR_RADIUS`` of a
+    top hole; it records the lateral offset of the peg's axis from that hole's centre.
+    ``best_hover_offset_mm`` is the smallest offset from any top hole while the grasped peg is between 2 mm
+    below and 1 cm above the fixture top (how close it ever came to aligned), ``closest_to_goal_cm`` the
+    smallest horizontal distance of the grasped peg from the commanded hole at any height (the carry).
+    """
+    from lerobot_vital.envs import scene
+    from lerobot_vital.envs.tasks import ContactState
+
+    task = env.unwrapped.task_logic
+    if task.name != "insertion":
+        raise ValueError(f"alignment_episode: task {task.name!r} has no peg and holes (use insertion)")
+    top = {k: v for k, v in task.holes.items() if k.startswith("top")}
+    goal_xy = task.holes[task.GOAL_HOLE[goal]]
+    rec: dict = {
+        "attempt": None,
+        "best_hover": math.inf,
+        "closest": math.inf,
+        "jammed_steps": 0,
+        "grasp_step": None,
+    }
+
+    def stop(step: int, info: dict) -> bool:
+        if not task.grasped:
+            return False
+        if rec["grasp_step"] is None:
+            rec["grasp_step"] = step
+        bottom = task.peg_bottom()
+        hole, offset = min(
+            ((k, float(np.linalg.norm(bottom[:2] - c))) for k, c in top.items()), key=lambda x: x[1]
+        )
+        height = float(bottom[2] - scene.FIXTURE_HEIGHT)
+        rec["closest"] = min(rec["closest"], float(np.linalg.norm(bottom[:2] - goal_xy)))
+        if -0.002 < height < 0.01:
+            rec["best_hover"] = min(rec["best_hover"], offset)
+        on_fixture = -scene.HOLE_DEPTH - 0.002 < height < 0.002
+        if rec["attempt"] is None and on_fixture and offset < task.NEAR_RADIUS:
+            rec["attempt"] = {"step": step, "hole": hole, "offset_mm": 1000 * offset}
+        rec["jammed_steps"] += int(info["contact_state"] == ContactState.JAMMED)
+        return False
+
+    _, info = run_steered_episode(env, policy, pre, post, seed, goal, stop=stop)
+    attempt = rec["attempt"]
+    return {
+        "seed": seed,
+        "goal": goal,
+        "grasp_step": rec["grasp_step"],
+        "attempt_step": None if attempt is None else attempt["step"],
+        "attempt_hole": None if attempt is None else attempt["hole"],
+        "attempt_at_goal_hole": attempt is not None and attempt["hole"] == task.GOAL_HOLE[goal],
+        "attempt_offset_mm": None if attempt is None else attempt["offset_mm"],
+        "best_hover_offset_mm": None if math.isinf(rec["best_hover"]) else 1000 * rec["best_hover"],
+        "closest_to_goal_cm": None if math.isinf(rec["closest"]) else 100 * rec["closest"],
+        "jammed_steps": rec["jammed_steps"],
+        "inserted": bool(info["contact_success"]),
+        "visual_success": bool(info["visual_success"]),
+    }
+
+
+def summarise_alignment(episodes: list[dict]) -> dict:
+    """Shares of episodes that grasped, came down on a hole (and on the commanded one), and inserted; the
+    attempts' median offset and the share within the holes' clearance (0.5 mm each side) and within the
+    task's ``ALIGN_TOLERANCE`` (1.5 mm, clearance plus tilt)."""
+    from lerobot_vital.envs import scene
+    from lerobot_vital.envs.tasks import InsertionTask
+
+    def pct(flags) -> float:
+        flags = list(flags)
+        return 100.0 * sum(flags) / len(flags) if flags else float("nan")
+
+    def median(values) -> float | None:
+        values = [v for v in values if v is not None]
+        return statistics.median(values) if values else None
+
+    offsets = [e["attempt_offset_mm"] for e in episodes if e["attempt_offset_mm"] is not None]
+    clearance_mm = 1000 * (scene.HOLE_HALF - scene.PEG_RADIUS)
+    return {
+        "episodes": len(episodes),
+        "grasped_pct": pct(e["grasp_step"] is not None for e in episodes),
+        "attempted_pct": pct(e["attempt_step"] is not None for e in episodes),
+        "attempt_at_goal_hole_pct": pct(e["attempt_at_goal_hole"] for e in episodes),
+        "median_attempt_offset_mm": median(offsets),
+        "attempts_within_clearance_pct": pct(o <= clearance_mm for o in offsets),
+        "attempts_within_align_tolerance_pct": pct(
+            o <= 1000 * InsertionTask.ALIGN_TOLERANCE for o in offsets
+        ),
+        "median_best_hover_offset_mm": median(e["best_hover_offset_mm"] for e in episodes),
+        "median_closest_to_goal_cm": median(e["closest_to_goal_cm"] for e in episodes),
+        "inserted_pct": pct(e["inserted"] for e in episodes),
+        "median_jammed_steps": statistics.median(e["jammed_steps"] for e in episodes),
     }
 
 

@@ -3,25 +3,17 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
-from lerobot_vital.envs.experts import ScriptedExpert
 from lerobot_vital.envs.vital_sim_env import VitalSimEnv
-from lerobot_vital.experiment.diagnostics import reach_episode, summarise_reach
-
-
-class ExpertPolicy:
-    """The scripted good expert behind the LeRobot policy calls the diagnostic makes."""
-
-    def __init__(self, env):
-        self.env = env
-
-    def reset(self):
-        self.expert = ScriptedExpert(self.env, "good", seed=0)
-        self.expert.reset()
-
-    def select_action(self, batch):
-        return torch.from_numpy(np.asarray(self.expert.act(), np.float32))[None]
+from lerobot_vital.experiment.diagnostics import (
+    ExpertPolicy,
+    alignment_episode,
+    reach_episode,
+    summarise_alignment,
+    summarise_reach,
+)
 
 
 class StillPolicy:
@@ -78,3 +70,35 @@ def test_episodes_repeat_their_policy_noise_with_the_seed():
     env.close()
     assert runs[0]["closest_xy_cm"] == runs[1]["closest_xy_cm"]
     assert runs[0]["closest_xy_cm"] != runs[2]["closest_xy_cm"]
+
+
+def test_alignment_separates_the_good_expert_from_the_misaligned_one():
+    env = VitalSimEnv("insertion", image_size=16)
+    runs = {
+        q: [
+            alignment_episode(env, ExpertPolicy(env, q, seed=s), identity, identity, s, "right")
+            for s in (1, 2)
+        ]
+        for q in ("good", "misaligned")
+    }
+    still = alignment_episode(env, StillPolicy(), identity, identity, 1, "right")
+    env.close()
+    for e in runs["good"]:
+        assert e["attempt_at_goal_hole"] and e["attempt_offset_mm"] < 0.5 and e["inserted"]
+        assert (
+            e["grasp_step"] < e["attempt_step"] and e["jammed_steps"] == 0 and e["closest_to_goal_cm"] < 0.1
+        )
+    for e in runs["misaligned"]:
+        assert e["attempt_at_goal_hole"] and 2.4 < e["attempt_offset_mm"] < 4.2 and not e["inserted"]
+        assert e["jammed_steps"] > 0 and e["best_hover_offset_mm"] > 2.0
+    assert (
+        still["grasp_step"] is None and still["attempt_step"] is None and still["attempt_offset_mm"] is None
+    )
+
+    good, bad = summarise_alignment(runs["good"] + [still]), summarise_alignment(runs["misaligned"])
+    assert good["grasped_pct"] == pytest.approx(200 / 3) and good["inserted_pct"] == pytest.approx(200 / 3)
+    assert good["attempts_within_clearance_pct"] == 100 and bad["attempts_within_align_tolerance_pct"] == 0
+    assert bad["median_attempt_offset_mm"] > good["median_attempt_offset_mm"]
+
+    with pytest.raises(ValueError, match="'wipe'"):
+        alignment_episode(VitalSimEnv("wipe", image_size=16), StillPolicy(), identity, identity, 1, "orange")

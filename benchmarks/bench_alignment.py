@@ -1,0 +1,95 @@
+"""Insertion: how well aligned is the held peg when it comes down on a hole? Per policy.
+
+Contact success on insertion needs the peg inside a hole with 0.5 mm of clearance each side. This runs each
+given LeRobot policy directory (a ``lerobot-train`` checkpoint or a ``vital_steered`` policy) for whole
+episodes from the same seeds and reports, per episode, the lateral offset of the peg's axis from the hole
+it first comes down on (its bottom within 2 mm of the fixture top), the best offset while it hovers within
+1 cm, how close the held peg came to the commanded hole at any height (the carry), the steps it spent jammed, and whether it went in; then per policy the shares that grasped, came down
+on a hole (the commanded one) and inserted, the attempts' median offset and the share of them within the
+clearance and within the task's alignment tolerance. ``--experts`` adds the scripted expert's qualities as
+reference rows (``good`` aligns to about 0.3 mm, ``misaligned`` misses by 2.5-4 mm).
+
+    python benchmarks/bench_alignment.py --episodes=10 --experts good misaligned \\
+        --policy_path <run>/checkpoints/004000/pretrained_model
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import torch
+
+
+def fmt(value, spec: str = ".1f") -> str:
+    return "-" if value is None else format(value, spec)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--policy_path", nargs="*", default=[], help="LeRobot policy directories")
+    parser.add_argument("--experts", nargs="*", default=[], help="scripted-expert qualities to add")
+    parser.add_argument("--episodes", type=int, default=10, help="episodes per policy, goals alternating")
+    parser.add_argument("--seed", type=int, default=100000, help="first env seed")
+    parser.add_argument("--image_size", type=int, default=64, help="camera size for the expert rows")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "alignment.json"))
+    args = parser.parse_args()
+    if not args.policy_path and not args.experts:
+        parser.error("give --policy_path and/or --experts")
+    torch.set_num_threads(args.threads)
+    args.task = "insertion"
+
+    from lerobot_vital.envs.tasks import GOALS
+    from lerobot_vital.envs.vital_sim_env import VitalSimEnv
+    from lerobot_vital.experiment.diagnostics import (
+        ExpertPolicy,
+        alignment_episode,
+        load_policy_dir,
+        summarise_alignment,
+        write_policy_results,
+    )
+
+    def identity(x):
+        return x
+
+    runs = [(f"expert:{q}", None, q) for q in args.experts] + [(p, p, None) for p in args.policy_path]
+    results, started = {}, time.perf_counter()
+    for name, path, quality in runs:
+        if path is None:
+            env = VitalSimEnv("insertion", "random", args.image_size)
+            policy, pre, post = ExpertPolicy(env, quality, seed=args.seed), identity, identity
+        else:
+            policy, pre, post, size = load_policy_dir(path)
+            env = VitalSimEnv("insertion", "random", size)
+        goals = GOALS["insertion"]
+        episodes = [
+            alignment_episode(env, policy, pre, post, args.seed + e, goals[e % 2])
+            for e in range(args.episodes)
+        ]
+        env.close()
+        results[name] = {"summary": summarise_alignment(episodes), "episodes": episodes}
+
+    print(f"\ninsertion, {args.episodes} episodes per policy, seeds {args.seed}+")
+    print(
+        "| policy | grasped % | came down on a hole % (the commanded one) | median offset there (mm) "
+        "| within clearance % | within 1.5 mm % | median best hover offset (mm) | held peg's closest to the commanded hole (cm) | median jammed steps | inserted % |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for name, r in results.items():
+        s = r["summary"]
+        print(
+            f"| {name} | {s['grasped_pct']:.0f} | {s['attempted_pct']:.0f} ({s['attempt_at_goal_hole_pct']:.0f}) "
+            f"| {fmt(s['median_attempt_offset_mm'])} | {fmt(s['attempts_within_clearance_pct'], '.0f')} "
+            f"| {fmt(s['attempts_within_align_tolerance_pct'], '.0f')} | {fmt(s['median_best_hover_offset_mm'])} "
+            f"| {fmt(s['median_closest_to_goal_cm'])} "
+            f"| {s['median_jammed_steps']:.0f} | {s['inserted_pct']:.0f} |"
+        )
+    write_policy_results(args, args.episodes, time.perf_counter() - started, results)
+
+
+if __name__ == "__main__":
+    main()
