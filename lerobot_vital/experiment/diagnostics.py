@@ -62,6 +62,8 @@ def load_policy_dir(path: str):
     if not (Path(path) / "config.json").is_file():
         raise FileNotFoundError(f"--policy_path {path}: no config.json (not a LeRobot policy directory)")
     policy, pre, post = load_policy(path, "cpu")
+    if getattr(policy, "name", None) == "vital_steered":
+        return policy, pre, post, policy_image_size(policy)
     cameras = [k for k in policy.config.input_features if k.startswith("observation.images.")]
     return policy, pre, post, int(policy.config.input_features[cameras[0]].shape[-1])
 

@@ -164,6 +164,10 @@ def test_bundle_stores_float16_and_loads_the_same_policy(components, tmp_path):
         assert all(t.dtype == torch.float32 for t in load_file(f).values() if t.is_floating_point()), f
     loaded = VitalSteeredPolicy.from_pretrained(bundle)
     assert loaded.config.mode == "vital" and loaded.config.num_candidates == 2
+    # the diagnostics load it by directory too, with the base policy's camera size
+    from lerobot_vital.experiment.diagnostics import load_policy_dir
+
+    assert load_policy_dir(str(bundle))[3] == SIZE
     assert Path(loaded.config.phase_plan_path).read_text() == PLAN.read_text()
     # The modules stay float32; their values are the float16-rounded originals.
     from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
