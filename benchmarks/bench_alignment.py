@@ -7,7 +7,9 @@ it first comes down on (its bottom within 2 mm of the fixture top), the best off
 1 cm, how close the held peg came to the commanded hole at any height (the carry), the steps it spent jammed, and whether it went in; then per policy the shares that grasped, came down
 on a hole (the commanded one) and inserted, the attempts' median offset and the share of them within the
 clearance and within the task's alignment tolerance. ``--experts`` adds the scripted expert's qualities as
-reference rows (``good`` aligns to about 0.3 mm, ``misaligned`` misses by 2.5-4 mm).
+reference rows (``good`` aligns to about 0.3 mm, ``misaligned`` misses by 2.5-4 mm), each also with the
+Gaussian translation-action noise of ``--expert_noise`` (how precise a policy must be for the expert's own
+closed loop to still insert).
 
     python benchmarks/bench_alignment.py --episodes=10 --experts good misaligned \\
         --policy_path <run>/checkpoints/004000/pretrained_model
@@ -32,6 +34,13 @@ def main() -> None:
     )
     parser.add_argument("--policy_path", nargs="*", default=[], help="LeRobot policy directories")
     parser.add_argument("--experts", nargs="*", default=[], help="scripted-expert qualities to add")
+    parser.add_argument(
+        "--expert_noise",
+        nargs="*",
+        type=float,
+        default=[0.0],
+        help="translation-action noise std per expert row",
+    )
     parser.add_argument("--episodes", type=int, default=10, help="episodes per policy, goals alternating")
     parser.add_argument("--seed", type=int, default=100000, help="first env seed")
     parser.add_argument("--image_size", type=int, default=64, help="camera size for the expert rows")
@@ -56,12 +65,20 @@ def main() -> None:
     def identity(x):
         return x
 
-    runs = [(f"expert:{q}", None, q) for q in args.experts] + [(p, p, None) for p in args.policy_path]
+    runs = [
+        (f"expert:{q}" + (f"+noise{n:g}" if n else ""), None, (q, n))
+        for q in args.experts
+        for n in args.expert_noise
+    ] + [(p, p, None) for p in args.policy_path]
     results, started = {}, time.perf_counter()
-    for name, path, quality in runs:
+    for name, path, expert in runs:
         if path is None:
             env = VitalSimEnv("insertion", "random", args.image_size)
-            policy, pre, post = ExpertPolicy(env, quality, seed=args.seed), identity, identity
+            policy, pre, post = (
+                ExpertPolicy(env, expert[0], seed=args.seed, action_noise=expert[1]),
+                identity,
+                identity,
+            )
         else:
             policy, pre, post, size = load_policy_dir(path)
             env = VitalSimEnv("insertion", "random", size)

@@ -29,18 +29,25 @@ SteerCallback = Callable[[list[np.ndarray], dict], None]
 class ExpertPolicy:
     """A scripted expert (:class:`~lerobot_vital.envs.experts.ScriptedExpert`) behind the calls these
     diagnostics make of a LeRobot policy (``reset``, ``select_action``), as a reference row; use it with
-    identity pre- and postprocessors."""
+    identity pre- and postprocessors. ``action_noise`` adds Gaussian noise of that standard deviation (in
+    action units, 1 = the largest step) to every translation action, from a generator seeded with ``seed``:
+    how precise a policy must be for the expert's closed loop to still succeed."""
 
-    def __init__(self, env, quality: str = "good", seed: int = 0):
+    def __init__(self, env, quality: str = "good", seed: int = 0, action_noise: float = 0.0):
         from lerobot_vital.envs.experts import ScriptedExpert
 
         self.expert = ScriptedExpert(env, quality, seed=seed)
+        self.action_noise = action_noise
+        self.rng = np.random.default_rng(seed)
 
     def reset(self) -> None:
         self.expert.reset()
 
     def select_action(self, batch) -> torch.Tensor:
-        return torch.from_numpy(np.asarray(self.expert.act(), np.float32))[None]
+        action = np.asarray(self.expert.act(), np.float32).copy()
+        if self.action_noise:
+            action[:3] = np.clip(action[:3] + self.action_noise * self.rng.standard_normal(3), -1.0, 1.0)
+        return torch.from_numpy(action)[None]
 
 
 def load_steered(policy_path: str, mode: str = "vital", **overrides):
