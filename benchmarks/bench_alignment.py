@@ -9,7 +9,8 @@ on a hole (the commanded one) and inserted, the attempts' median offset and the 
 clearance and within the task's alignment tolerance. ``--experts`` adds the scripted expert's qualities as
 reference rows (``good`` aligns to about 0.3 mm, ``misaligned`` misses by 2.5-4 mm), each also with the
 Gaussian translation-action noise of ``--expert_noise`` (how precise a policy must be for the expert's own
-closed loop to still insert).
+closed loop to still insert) and with every closing gripper command replaced by each of ``--expert_grip``
+(the grip the peg needs).
 
     python benchmarks/bench_alignment.py --episodes=10 --experts good misaligned \\
         --policy_path <run>/checkpoints/004000/pretrained_model
@@ -41,6 +42,13 @@ def main() -> None:
         default=[0.0],
         help="translation-action noise std per expert row",
     )
+    parser.add_argument(
+        "--expert_grip",
+        nargs="*",
+        type=float,
+        default=[],
+        help="constant closing gripper commands per expert row",
+    )
     parser.add_argument("--episodes", type=int, default=10, help="episodes per policy, goals alternating")
     parser.add_argument("--seed", type=int, default=100000, help="first env seed")
     parser.add_argument("--image_size", type=int, default=64, help="camera size for the expert rows")
@@ -65,20 +73,22 @@ def main() -> None:
     def identity(x):
         return x
 
+    grips = args.expert_grip or [None]
     runs = [
-        (f"expert:{q}" + (f"+noise{n:g}" if n else ""), None, (q, n))
+        (
+            f"expert:{q}" + (f"+noise{n:g}" if n else "") + ("" if g is None else f"+grip{g:g}"),
+            None,
+            {"quality": q, "action_noise": n, "grip": g},
+        )
         for q in args.experts
         for n in args.expert_noise
+        for g in grips
     ] + [(p, p, None) for p in args.policy_path]
     results, started = {}, time.perf_counter()
     for name, path, expert in runs:
         if path is None:
             env = VitalSimEnv("insertion", "random", args.image_size)
-            policy, pre, post = (
-                ExpertPolicy(env, expert[0], seed=args.seed, action_noise=expert[1]),
-                identity,
-                identity,
-            )
+            policy, pre, post = ExpertPolicy(env, seed=args.seed, **expert), identity, identity
         else:
             policy, pre, post, size = load_policy_dir(path)
             env = VitalSimEnv("insertion", "random", size)

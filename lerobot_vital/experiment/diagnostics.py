@@ -31,13 +31,17 @@ class ExpertPolicy:
     diagnostics make of a LeRobot policy (``reset``, ``select_action``), as a reference row; use it with
     identity pre- and postprocessors. ``action_noise`` adds Gaussian noise of that standard deviation (in
     action units, 1 = the largest step) to every translation action, from a generator seeded with ``seed``:
-    how precise a policy must be for the expert's closed loop to still succeed."""
+    how precise a policy must be for the expert's closed loop to still succeed. ``grip``, when given,
+    replaces every closing gripper command (> 0) by this constant."""
 
-    def __init__(self, env, quality: str = "good", seed: int = 0, action_noise: float = 0.0):
+    def __init__(
+        self, env, quality: str = "good", seed: int = 0, action_noise: float = 0.0, grip: float | None = None
+    ):
         from lerobot_vital.envs.experts import ScriptedExpert
 
         self.expert = ScriptedExpert(env, quality, seed=seed)
         self.action_noise = action_noise
+        self.grip = grip
         self.rng = np.random.default_rng(seed)
 
     def reset(self) -> None:
@@ -47,6 +51,8 @@ class ExpertPolicy:
         action = np.asarray(self.expert.act(), np.float32).copy()
         if self.action_noise:
             action[:3] = np.clip(action[:3] + self.action_noise * self.rng.standard_normal(3), -1.0, 1.0)
+        if self.grip is not None and action[6] > 0:
+            action[6] = self.grip
         return torch.from_numpy(action)[None]
 
 

@@ -88,6 +88,9 @@ def test_alignment_separates_the_good_expert_from_the_misaligned_one():
         )
         for _ in range(2)
     ]
+    loose = alignment_episode(
+        env, ExpertPolicy(env, "good", seed=1, grip=0.5), identity, identity, 1, "right"
+    )
     env.close()
     for e in runs["good"]:
         assert e["attempt_at_goal_hole"] and e["attempt_offset_mm"] < 0.5 and e["inserted"]
@@ -97,6 +100,7 @@ def test_alignment_separates_the_good_expert_from_the_misaligned_one():
     for e in runs["misaligned"]:
         assert e["attempt_at_goal_hole"] and 2.4 < e["attempt_offset_mm"] < 4.2 and not e["inserted"]
         assert e["jammed_steps"] > 0 and e["best_hover_offset_mm"] > 2.0
+    assert loose["grasp_step"] is None and not loose["inserted"]  # the fingers never reach the peg
     assert noisy[0] == noisy[1] and noisy[0]["attempt_offset_mm"] != runs["good"][0]["attempt_offset_mm"]
     assert (
         still["grasp_step"] is None and still["attempt_step"] is None and still["attempt_offset_mm"] is None
