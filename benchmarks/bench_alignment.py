@@ -66,6 +66,7 @@ def main() -> None:
         ExpertPolicy,
         alignment_episode,
         load_policy_dir,
+        print_markdown_table,
         summarise_alignment,
         write_policy_results,
     )
@@ -101,20 +102,34 @@ def main() -> None:
         results[name] = {"summary": summarise_alignment(episodes), "episodes": episodes}
 
     print(f"\ninsertion, {args.episodes} episodes per policy, seeds {args.seed}+")
-    print(
-        "| policy | grasped % | came down on a hole % (the commanded one) | median offset there (mm) "
-        "| within clearance % | within 1.5 mm % | median best hover offset (mm) | held peg's closest to the commanded hole (cm) | median jammed steps | inserted % |"
-    )
-    print("|---|---|---|---|---|---|---|---|---|---|")
-    for name, r in results.items():
-        s = r["summary"]
-        print(
-            f"| {name} | {s['grasped_pct']:.0f} | {s['attempted_pct']:.0f} ({s['attempt_at_goal_hole_pct']:.0f}) "
-            f"| {fmt(s['median_attempt_offset_mm'])} | {fmt(s['attempts_within_clearance_pct'], '.0f')} "
-            f"| {fmt(s['attempts_within_align_tolerance_pct'], '.0f')} | {fmt(s['median_best_hover_offset_mm'])} "
-            f"| {fmt(s['median_closest_to_goal_cm'])} "
-            f"| {s['median_jammed_steps']:.0f} | {s['inserted_pct']:.0f} |"
-        )
+    header = [
+        "policy",
+        "grasped %",
+        "came down on a hole % (the commanded one)",
+        "median offset there (mm)",
+        "within clearance %",
+        "within 1.5 mm %",
+        "median best hover offset (mm)",
+        "held peg's closest to the commanded hole (cm)",
+        "median jammed steps",
+        "inserted %",
+    ]
+    rows = [
+        [
+            name,
+            f"{s['grasped_pct']:.0f}",
+            f"{s['attempted_pct']:.0f} ({s['attempt_at_goal_hole_pct']:.0f})",
+            fmt(s["median_attempt_offset_mm"]),
+            fmt(s["attempts_within_clearance_pct"], ".0f"),
+            fmt(s["attempts_within_align_tolerance_pct"], ".0f"),
+            fmt(s["median_best_hover_offset_mm"]),
+            fmt(s["median_closest_to_goal_cm"]),
+            f"{s['median_jammed_steps']:.0f}",
+            f"{s['inserted_pct']:.0f}",
+        ]
+        for name, s in ((name, r["summary"]) for name, r in results.items())
+    ]
+    print_markdown_table(header, rows)
     write_policy_results(args, args.episodes, time.perf_counter() - started, results)
 
 

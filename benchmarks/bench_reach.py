@@ -39,6 +39,7 @@ def main() -> None:
     from lerobot_vital.envs.vital_sim_env import VitalSimEnv
     from lerobot_vital.experiment.diagnostics import (
         load_policy_dir,
+        print_markdown_table,
         reach_episode,
         summarise_reach,
         write_policy_results,
@@ -56,18 +57,29 @@ def main() -> None:
         results[path] = {"summary": summarise_reach(episodes), "episodes": episodes}
 
     print(f"\n{args.task}, {args.episodes} episodes per policy, seeds {args.seed}+, {args.max_steps} steps")
-    print(
-        "| policy | grasped % | median closest xy (cm) | median height there (cm) | median grasp step "
-        "| rank corr. start offset / closest |"
-    )
-    print("|---|---|---|---|---|---|")
+    header = [
+        "policy",
+        "grasped %",
+        "median closest xy (cm)",
+        "median height there (cm)",
+        "median grasp step",
+        "rank corr. start offset / closest",
+    ]
+    rows = []
     for path, r in results.items():
         s = r["summary"]
         step = "-" if s["median_grasp_step"] is None else f"{s['median_grasp_step']:.0f}"
-        print(
-            f"| {path} | {s['grasped_pct']:.0f} | {s['median_closest_xy_cm']:.1f} | "
-            f"{s['median_height_at_closest_cm']:.1f} | {step} | {s['rho_offset_closest']:+.2f} |"
+        rows.append(
+            [
+                path,
+                f"{s['grasped_pct']:.0f}",
+                f"{s['median_closest_xy_cm']:.1f}",
+                f"{s['median_height_at_closest_cm']:.1f}",
+                step,
+                f"{s['rho_offset_closest']:+.2f}",
+            ]
         )
+    print_markdown_table(header, rows)
     write_policy_results(
         args, args.episodes, time.perf_counter() - started, results, max_steps=args.max_steps
     )

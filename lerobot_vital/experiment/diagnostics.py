@@ -196,6 +196,14 @@ def write_policy_results(args, count: int, seconds: float, policies: dict, **fie
     return _write_json(args.out, results)
 
 
+def print_markdown_table(header: list[str], rows: list[list]) -> None:
+    """Print a benchmark's table as markdown: one row per list of cells."""
+    print("| " + " | ".join(header) + " |")
+    print("|" + "---|" * len(header))
+    for row in rows:
+        print("| " + " | ".join(str(c) for c in row) + " |")
+
+
 def _write_json(out: str, results: dict) -> dict:
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     Path(out).write_text(json.dumps(results, indent=2))
