@@ -60,13 +60,13 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     args.task = "insertion"
 
-    from lerobot_vital.envs.tasks import GOALS
     from lerobot_vital.envs.vital_sim_env import VitalSimEnv
     from lerobot_vital.experiment.diagnostics import (
         ExpertPolicy,
         alignment_episode,
         load_policy_dir,
         print_markdown_table,
+        run_episodes,
         summarise_alignment,
         write_policy_results,
     )
@@ -93,12 +93,7 @@ def main() -> None:
         else:
             policy, pre, post, size = load_policy_dir(path)
             env = VitalSimEnv("insertion", "random", size)
-        goals = GOALS["insertion"]
-        episodes = [
-            alignment_episode(env, policy, pre, post, args.seed + e, goals[e % 2])
-            for e in range(args.episodes)
-        ]
-        env.close()
+        episodes = run_episodes(env, policy, pre, post, alignment_episode, args.episodes, args.seed)
         results[name] = {"summary": summarise_alignment(episodes), "episodes": episodes}
 
     print(f"\ninsertion, {args.episodes} episodes per policy, seeds {args.seed}+")

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from functools import partial
 from pathlib import Path
 
 import torch
@@ -35,12 +36,12 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
-    from lerobot_vital.envs.tasks import GOALS
     from lerobot_vital.envs.vital_sim_env import VitalSimEnv
     from lerobot_vital.experiment.diagnostics import (
         load_policy_dir,
         print_markdown_table,
         reach_episode,
+        run_episodes,
         summarise_reach,
         write_policy_results,
     )
@@ -49,11 +50,9 @@ def main() -> None:
     for path in args.policy_path:
         policy, pre, post, size = load_policy_dir(path)
         env = VitalSimEnv(args.task, "random", size)
-        episodes = [
-            reach_episode(env, policy, pre, post, args.seed + e, GOALS[args.task][e % 2], args.max_steps)
-            for e in range(args.episodes)
-        ]
-        env.close()
+        episodes = run_episodes(
+            env, policy, pre, post, partial(reach_episode, max_steps=args.max_steps), args.episodes, args.seed
+        )
         results[path] = {"summary": summarise_reach(episodes), "episodes": episodes}
 
     print(f"\n{args.task}, {args.episodes} episodes per policy, seeds {args.seed}+, {args.max_steps} steps")

@@ -256,6 +256,18 @@ def reach_episode(env, policy, pre, post, seed: int, goal: str, max_steps: int) 
     }
 
 
+def run_episodes(env, policy, pre, post, episode: Callable[..., dict], count: int, seed: int) -> list[dict]:
+    """``episode(env, policy, pre, post, seed, goal)`` for ``count`` seeds from ``seed``, the task's goals
+    alternating; closes ``env``."""
+    from lerobot_vital.envs.tasks import GOALS
+
+    goals = GOALS[env.unwrapped.task_name]
+    try:
+        return [episode(env, policy, pre, post, seed + e, goals[e % 2]) for e in range(count)]
+    finally:
+        env.close()
+
+
 def summarise_reach(episodes: list[dict]) -> dict:
     """Grasp share and median approach; ``rho_offset_closest``: rank correlation of how far each object
     started from the episodes' mean start and how close the gripper came (near +1: the policy goes to
