@@ -4,8 +4,9 @@ Contact success on insertion needs the peg inside a hole with 0.5 mm of clearanc
 given LeRobot policy directory (a ``lerobot-train`` checkpoint or a ``vital_steered`` policy) for whole
 episodes from the same seeds and reports, per episode, the lateral offset of the peg's axis from the hole
 it first comes down on (its bottom within 2 mm of the fixture top), the best offset while it hovers within
-1 cm, how close the held peg came to the commanded hole at any height (the carry), the steps it spent jammed, and whether it went in; then per policy the shares that grasped, came down
-on a hole (the commanded one) and inserted, the attempts' median offset and the share of them within the
+1 cm, how close the held peg came to the commanded hole at any height (the carry), the steps it spent
+jammed while held, and whether it went in; then per policy the shares that grasped, came down on a hole
+(the commanded one) and inserted, the attempts' median offset and the share of them within the
 clearance and within the task's alignment tolerance. ``--experts`` adds the scripted expert's qualities as
 reference rows (``good`` aligns to about 0.3 mm, ``misaligned`` misses by 2.5-4 mm), each also with the
 Gaussian translation-action noise of ``--expert_noise`` (how precise a policy must be for the expert's own
@@ -23,10 +24,6 @@ import time
 from pathlib import Path
 
 import torch
-
-
-def fmt(value, spec: str = ".1f") -> str:
-    return "-" if value is None else format(value, spec)
 
 
 def main() -> None:
@@ -64,6 +61,7 @@ def main() -> None:
     from lerobot_vital.experiment.diagnostics import (
         ExpertPolicy,
         alignment_episode,
+        cell,
         load_policy_dir,
         print_markdown_table,
         run_episodes,
@@ -109,21 +107,23 @@ def main() -> None:
         "median jammed steps",
         "inserted %",
     ]
-    rows = [
-        [
-            name,
-            f"{s['grasped_pct']:.0f}",
-            f"{s['attempted_pct']:.0f} ({s['attempt_at_goal_hole_pct']:.0f})",
-            fmt(s["median_attempt_offset_mm"]),
-            fmt(s["attempts_within_clearance_pct"], ".0f"),
-            fmt(s["attempts_within_align_tolerance_pct"], ".0f"),
-            fmt(s["median_best_hover_offset_mm"]),
-            fmt(s["median_closest_to_goal_cm"]),
-            f"{s['median_jammed_steps']:.0f}",
-            f"{s['inserted_pct']:.0f}",
-        ]
-        for name, s in ((name, r["summary"]) for name, r in results.items())
-    ]
+    rows = []
+    for name, r in results.items():
+        s = r["summary"]
+        rows.append(
+            [
+                name,
+                f"{s['grasped_pct']:.0f}",
+                f"{s['attempted_pct']:.0f} ({s['attempt_at_goal_hole_pct']:.0f})",
+                cell(s["median_attempt_offset_mm"]),
+                cell(s["attempts_within_clearance_pct"], ".0f"),
+                cell(s["attempts_within_align_tolerance_pct"], ".0f"),
+                cell(s["median_best_hover_offset_mm"]),
+                cell(s["median_closest_to_goal_cm"]),
+                f"{s['median_jammed_steps']:.0f}",
+                f"{s['inserted_pct']:.0f}",
+            ]
+        )
     print_markdown_table(header, rows)
     write_policy_results(args, args.episodes, time.perf_counter() - started, results)
 

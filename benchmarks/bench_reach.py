@@ -38,6 +38,7 @@ def main() -> None:
 
     from lerobot_vital.envs.vital_sim_env import VitalSimEnv
     from lerobot_vital.experiment.diagnostics import (
+        cell,
         load_policy_dir,
         print_markdown_table,
         reach_episode,
@@ -67,14 +68,13 @@ def main() -> None:
     rows = []
     for path, r in results.items():
         s = r["summary"]
-        step = "-" if s["median_grasp_step"] is None else f"{s['median_grasp_step']:.0f}"
         rows.append(
             [
                 path,
                 f"{s['grasped_pct']:.0f}",
                 f"{s['median_closest_xy_cm']:.1f}",
                 f"{s['median_height_at_closest_cm']:.1f}",
-                step,
+                cell(s["median_grasp_step"], ".0f"),
                 f"{s['rho_offset_closest']:+.2f}",
             ]
         )

@@ -196,6 +196,11 @@ def write_policy_results(args, count: int, seconds: float, policies: dict, **fie
     return _write_json(args.out, results)
 
 
+def cell(value, spec: str = ".1f") -> str:
+    """A table cell: ``value`` formatted with ``spec``, or "-" where it is undefined (None)."""
+    return "-" if value is None else format(value, spec)
+
+
 def print_markdown_table(header: list[str], rows: list[list]) -> None:
     """Print a benchmark's table as markdown: one row per list of cells."""
     print("| " + " | ".join(header) + " |")
@@ -297,7 +302,8 @@ def alignment_episode(env, policy, pre, post, seed: int, goal: str) -> dict:
     top hole; it records the lateral offset of the peg's axis from that hole's centre.
     ``best_hover_offset_mm`` is the smallest offset from any top hole while the grasped peg is between 2 mm
     below and 1 cm above the fixture top (how close it ever came to aligned), ``closest_to_goal_cm`` the
-    smallest horizontal distance of the grasped peg from the commanded hole at any height (the carry).
+    smallest horizontal distance of the grasped peg from the commanded hole at any height (the carry);
+    ``jammed_steps`` counts the steps jammed while the peg is grasped.
     """
     from lerobot_vital.envs import scene
     from lerobot_vital.envs.tasks import ContactState
