@@ -12,7 +12,8 @@ from lerobot_vital.envs.tasks import DEFAULT_EPISODE_LENGTH, GOALS, TASKS
 
 CAMERAS = ("front", "wrist", "gelsight")
 STATE_DIM = 8  # tcp xyz, quaternion wxyz, gripper width
-ACTION_DIM = 7  # dx, dy, dz, droll, dpitch, dyaw, gripper
+ACTION_NAMES = ("dx", "dy", "dz", "droll", "dpitch", "dyaw", "gripper")
+ACTION_DIM = len(ACTION_NAMES)
 
 
 @EnvConfig.register_subclass("vital_sim")

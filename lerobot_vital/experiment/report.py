@@ -12,6 +12,7 @@ import shutil
 import statistics
 from pathlib import Path
 
+from lerobot_vital.envs.configuration_vital_sim import ACTION_NAMES
 from lerobot_vital.experiment.pipeline import GOALS, METHODS, ExperimentConfig, TaskRun
 from lerobot_vital.steering.timing import STAGES
 
@@ -82,6 +83,24 @@ def method_runtime(tr: TaskRun, method: str) -> dict | None:
     }
 
 
+def method_edit_shift(tr: TaskRun, method: str) -> dict | None:
+    """ViTaL's editing strength: the mean over edited steering steps of ``edit_shift`` (per action dimension,
+    mean |edited - anchor| of the executed actions, normalised units) and how many steps were edited; None
+    when the method was not evaluated or never edited."""
+    if not evaluated(tr, method):
+        return None
+    shifts = [
+        r["edit_shift"]
+        for goal in GOALS[tr.task]
+        for r in read_jsonl(Path(f"{tr.eval_dir(method, goal)}.trace.jsonl"))
+        if r.get("edit_shift") is not None and any(r["edit_shift"])
+    ]
+    if not shifts:
+        return None
+    names = ACTION_NAMES if len(shifts[0]) == len(ACTION_NAMES) else [f"a{i}" for i in range(len(shifts[0]))]
+    return {n: statistics.fmean(s[i] for s in shifts) for i, n in enumerate(names)} | {"steps": len(shifts)}
+
+
 def _maybe_json(path: Path) -> dict | None:
     return json.loads(path.read_text()) if path.is_file() else None
 
@@ -93,6 +112,7 @@ def collect(cfg: ExperimentConfig) -> dict:
         out["tasks"][task] = {
             "success": {m: r for m in METHODS if (r := method_success(tr, m)) is not None},
             "runtime_ms": {m: r for m in METHODS if (r := method_runtime(tr, m)) is not None},
+            "edit_shift": {m: r for m in METHODS if (r := method_edit_shift(tr, m)) is not None},
             "verifiers": _maybe_json(tr.verifiers / "eval" / "preference_accuracy.json"),
             "world_model": {
                 p.parent.name: json.loads(p.read_text())
@@ -139,6 +159,24 @@ def _runtime_table(data: dict) -> list[str]:
     for task, d in data["tasks"].items():
         for m, r in d["runtime_ms"].items():
             lines.append(f"| {task} | {m} | " + " | ".join(f"{r[k]:.0f}" for k in STAGES) + " |")
+    return lines
+
+
+def _edit_shift_table(data: dict) -> list[str]:
+    rows = [(task, m, r) for task, d in data["tasks"].items() for m, r in d.get("edit_shift", {}).items()]
+    if not rows:
+        return []
+    names = [k for k in rows[0][2] if k != "steps"]
+    lines = [
+        "| task | method | " + " | ".join(names) + " | edited steps |",
+        "|---|---|" + "---|" * (len(names) + 1),
+    ]
+    for task, m, r in rows:
+        lines.append(
+            f"| {task} | {m} | "
+            + " | ".join(f"{r.get(k, float('nan')):.3f}" for k in names)
+            + f" | {r['steps']} |"
+        )
     return lines
 
 
@@ -227,6 +265,9 @@ def write_report(cfg: ExperimentConfig, machine: str | None = None) -> dict:
     if any(d["success"] for d in data["tasks"].values()):
         md += ["## Success (%, ± binomial s.e.)", ""] + _success_table(data)
         md += ["", "## Runtime per steering step (median ms)", ""] + _runtime_table(data)
+    if edits := _edit_shift_table(data):
+        md += ["", "## Tactile edit: mean |edited - anchor| per executed action (normalised units)", ""]
+        md += edits
     if verifiers := _verifier_table(data):
         md += ["", "## Verifier preference-order accuracy (held-out episodes)", ""] + verifiers
     if world_models := _world_model_table(data):

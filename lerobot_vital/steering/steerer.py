@@ -46,6 +46,9 @@ class SteeringResult:
     #: per env, whether the visual scores spread by at least ``min_visual_spread`` (and so steered)
     visual_informative: list[bool] | None = None
     candidates: Tensor | None = None  # (B * N, T, A) every sampled candidate's whole horizon
+    #: ViTaL's editing strength: per env and action dimension, the mean |edited - anchor| over the executed
+    #: actions (normalised units; 0 where the row was not edited)
+    edit_shift: Tensor | None = None  # (B, A)
     timing_ms: dict[str, float] = field(default_factory=dict)
 
     def best_visual(self) -> list[float | None]:
@@ -267,6 +270,7 @@ class Steerer:
                 edited, rewards = self._edit(anchor, global_cond, latents, tactile_texts, generator)
             edited = torch.where(informative[:, None, None], edited, anchor)
             result.actions, result.edit_rewards = sel(edited), rewards
+            result.edit_shift = (sel(edited) - sel(anchor)).abs().mean(dim=1)
         return result
 
     def _edit(

@@ -6,7 +6,13 @@ import pytest
 
 from lerobot_vital.experiment.base_policy import lerobot_train_policy_args, make_sim_diffusion_config
 from lerobot_vital.experiment.pipeline import METHODS, ExperimentConfig, TaskRun
-from lerobot_vital.experiment.report import binomial_se, method_runtime, method_success, write_report
+from lerobot_vital.experiment.report import (
+    binomial_se,
+    method_edit_shift,
+    method_runtime,
+    method_success,
+    write_report,
+)
 
 ROOT = Path(__file__).parents[2]
 
@@ -116,9 +122,11 @@ def test_report_aggregates_episode_logs_and_traces(tmp_path):
                 for v, c in rows
             )
         )
+        shifts = ([0.1] * 6 + [0.4], [0.3] * 6 + [0.0], [0.0] * 7)  # the last step was not edited
         Path(f"{out}.trace.jsonl").write_text(
             "".join(
-                json.dumps({"timing_ms": {"total": t, "sampling": 1.0}}) + "\n" for t in (10.0, 30.0, 20.0)
+                json.dumps({"timing_ms": {"total": t, "sampling": 1.0}, "edit_shift": e}) + "\n"
+                for t, e in zip((10.0, 30.0, 20.0), shifts, strict=True)
             )
         )
         videos = out / "videos" / "vital_sim_0"
@@ -142,14 +150,19 @@ def test_report_aggregates_episode_logs_and_traces(tmp_path):
     assert row["held"] == 50.0  # ... and for at least half of their steps (3 of 4 yes, 3 of 8 no)
     assert row["overall_se"] == pytest.approx(binomial_se(4, 8)) == pytest.approx(17.68, abs=0.01)
     assert method_runtime(tr, "vital")["total"] == 20.0
+    shift = method_edit_shift(tr, "vital")  # two edited steps per goal
+    assert (
+        shift["steps"] == 4 and shift["dx"] == pytest.approx(0.2) and shift["gripper"] == pytest.approx(0.2)
+    )
     assert method_success(tr, "base") is None
     data = write_report(cfg)
     assert data["tasks"]["wipe"]["success"]["vital"]["overall"] == 50.0
-    assert (tmp_path / "results" / "experiment.md").read_text().count("| wipe | vital |") == 2
+    assert (tmp_path / "results" / "experiment.md").read_text().count("| wipe | vital |") == 3  # 3 tables
     assert (tmp_path / "results" / "success.png").stat().st_size > 0
     assert data["videos"] == {"wipe": ["videos/wipe_vital_black_0.mp4", "videos/wipe_vital_orange_0.mp4"]}
     assert (tmp_path / "results" / "videos" / "wipe_vital_orange_0.mp4").read_bytes() == b"orange1"
     assert "videos/wipe_vital_black_0.mp4" in (tmp_path / "results" / "experiment.md").read_text()
+    assert "| wipe | vital | 0.200 | 0.200 | 0.200 |" in (tmp_path / "results" / "experiment.md").read_text()
     # verifier and world-model evaluations of the task show up as tables
     (tr.verifiers / "eval").mkdir(parents=True)
     acc = {

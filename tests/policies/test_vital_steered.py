@@ -138,10 +138,10 @@ def test_vital_k0_equals_visual_anchor(tiny_policy_dir):
     anchor = _policy(tiny_policy_dir, mode="visual_lookahead", num_candidates=4).predict_action_chunk(
         _batch()
     )
-    edited = _policy(tiny_policy_dir, mode="vital", num_candidates=4, edit_steps=0).predict_action_chunk(
-        _batch()
-    )
+    k0 = _policy(tiny_policy_dir, mode="vital", num_candidates=4, edit_steps=0)
+    edited = k0.predict_action_chunk(_batch())
     assert torch.equal(anchor, edited)
+    assert k0.trace[-1]["edit_shift"] == [0.0] * edited.shape[-1]
 
 
 def test_vital_guidance_raises_tactile_reward_over_sdedit(tiny_policy_dir):
@@ -155,6 +155,10 @@ def test_vital_guidance_raises_tactile_reward_over_sdedit(tiny_policy_dir):
     assert len(rewards) == 4 and rewards[-1] > rewards[0]
     assert plain.trace[-1]["edit_rewards"] == []  # lambda 0 takes no gradient at all
     assert plain.trace[-1]["chosen"] == guided.trace[-1]["chosen"]
+    # the editing strength is traced per action dimension; guidance moves the chunk further than SDEdit
+    shift, sdedit = (torch.tensor(p.trace[-1]["edit_shift"]) for p in (guided, plain))
+    assert shift.shape == (7,) and sdedit.shape == (7,) and bool((sdedit > 0).any())
+    assert float(shift.sum()) > float(sdedit.sum())
 
 
 def test_tactile_guidance_and_sampling_run(tiny_policy_dir):

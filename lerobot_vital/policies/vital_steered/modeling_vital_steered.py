@@ -329,6 +329,7 @@ class VitalSteeredPolicy(PreTrainedPolicy):
                 if result.tactile_rewards is None
                 else result.tactile_rewards[b].tolist(),
                 "edit_rewards": result.edit_rewards,
+                "edit_shift": None if result.edit_shift is None else result.edit_shift[b].tolist(),
                 "visual_informative": None
                 if result.visual_informative is None
                 else result.visual_informative[b],
