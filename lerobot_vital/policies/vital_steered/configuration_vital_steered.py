@@ -58,7 +58,8 @@ class VitalSteeredConfig(PreTrainedConfig):
             before every episode) re-seeds it with ``seed + k``, so a run is reproducible and its episodes
             draw different noise. None draws from torch's global generator.
         trace_path: JSON-lines file receiving one record per steering step (chosen candidate, rewards,
-            phase, timing). Records are also kept in ``policy.trace``.
+            the tactile edit's shift per action dimension, phase, timing). Records are also kept in
+            ``policy.trace``.
     """
 
     base_policy_path: str | None = None
