@@ -69,13 +69,18 @@ def evaluated(tr: TaskRun, method: str) -> bool:
     return all((tr.eval_dir(method, goal) / "eval_info.json").is_file() for goal in GOALS[tr.task])
 
 
-def method_runtime(tr: TaskRun, method: str) -> dict | None:
-    """Median milliseconds per stage over all steering steps of a method, or None if not evaluated."""
+def method_traces(tr: TaskRun, method: str) -> list[dict] | None:
+    """Every steering-trace record of a method over both goals, or None if not evaluated."""
     if not evaluated(tr, method):
         return None
-    records = []
-    for goal in GOALS[tr.task]:
-        records += read_jsonl(Path(f"{tr.eval_dir(method, goal)}.trace.jsonl"))
+    return [
+        r for goal in GOALS[tr.task] for r in read_jsonl(Path(f"{tr.eval_dir(method, goal)}.trace.jsonl"))
+    ]
+
+
+def method_runtime(tr: TaskRun, method: str) -> dict | None:
+    """Median milliseconds per stage over all steering steps of a method, or None if not evaluated."""
+    records = method_traces(tr, method)
     if not records:
         return None
     return {k: statistics.median(r["timing_ms"].get(k, 0.0) for r in records) for k in STAGES} | {
@@ -87,12 +92,9 @@ def method_edit_shift(tr: TaskRun, method: str) -> dict | None:
     """ViTaL's editing strength: the mean over edited steering steps of ``edit_shift`` (per action dimension,
     mean |edited - anchor| of the executed actions, normalised units) and how many steps were edited; None
     when the method was not evaluated or never edited."""
-    if not evaluated(tr, method):
-        return None
     shifts = [
         r["edit_shift"]
-        for goal in GOALS[tr.task]
-        for r in read_jsonl(Path(f"{tr.eval_dir(method, goal)}.trace.jsonl"))
+        for r in method_traces(tr, method) or []
         if r.get("edit_shift") is not None and any(r["edit_shift"])
     ]
     if not shifts:

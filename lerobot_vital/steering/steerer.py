@@ -269,8 +269,9 @@ class Steerer:
             with timer.stage("tactile_verification"):
                 edited, rewards = self._edit(anchor, global_cond, latents, tactile_texts, generator)
             edited = torch.where(informative[:, None, None], edited, anchor)
-            result.actions, result.edit_rewards = sel(edited), rewards
-            result.edit_shift = (sel(edited) - sel(anchor)).abs().mean(dim=1)
+            executed = sel(edited)  # result.actions still holds the anchor's executed actions
+            result.edit_shift = (executed - result.actions).abs().mean(dim=1)
+            result.actions, result.edit_rewards = executed, rewards
         return result
 
     def _edit(
