@@ -57,42 +57,21 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     args.task = "insertion"
 
-    from lerobot_vital.envs.vital_sim_env import VitalSimEnv
     from lerobot_vital.experiment.diagnostics import (
-        ExpertPolicy,
         alignment_episode,
         cell,
-        load_policy_dir,
+        expert_runs,
         print_markdown_table,
-        run_episodes,
+        run_policies,
         summarise_alignment,
         write_policy_results,
     )
 
-    def identity(x):
-        return x
-
-    grips = args.expert_grip or [None]
-    runs = [
-        (
-            f"expert:{q}" + (f"+noise{n:g}" if n else "") + ("" if g is None else f"+grip{g:g}"),
-            None,
-            {"quality": q, "action_noise": n, "grip": g},
-        )
-        for q in args.experts
-        for n in args.expert_noise
-        for g in grips
-    ] + [(p, p, None) for p in args.policy_path]
-    results, started = {}, time.perf_counter()
-    for name, path, expert in runs:
-        if path is None:
-            env = VitalSimEnv("insertion", "random", args.image_size)
-            policy, pre, post = ExpertPolicy(env, seed=args.seed, **expert), identity, identity
-        else:
-            policy, pre, post, size = load_policy_dir(path)
-            env = VitalSimEnv("insertion", "random", size)
-        episodes = run_episodes(env, policy, pre, post, alignment_episode, args.episodes, args.seed)
-        results[name] = {"summary": summarise_alignment(episodes), "episodes": episodes}
+    runs = expert_runs(args.experts, action_noise=args.expert_noise, grip=args.expert_grip or [None])
+    runs += [(p, p, None) for p in args.policy_path]
+    started = time.perf_counter()
+    episodes = run_policies("insertion", runs, alignment_episode, args.episodes, args.seed, args.image_size)
+    results = {n: {"summary": summarise_alignment(e), "episodes": e} for n, e in episodes.items()}
 
     print(f"\ninsertion, {args.episodes} episodes per policy, seeds {args.seed}+")
     header = [

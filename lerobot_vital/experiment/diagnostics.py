@@ -6,8 +6,9 @@ steering step a callback sees the executed prefix and the policy's ``last_steeri
 :mod:`lerobot_vital.envs.branching` to measure what the candidates or the edit would really have done.
 The benchmarks ``bench_selection.py`` (visual mode selection) and ``bench_editing.py`` (tactile editing)
 are built on this; ``bench_reach.py`` runs plain base-policy checkpoints through the same loop to see
-whether they reach and grasp the object at all, and ``bench_alignment.py`` measures how well aligned the
-peg is when it comes down on a hole (insertion).
+whether they reach and grasp the object at all, ``bench_alignment.py`` measures how well aligned the
+peg is when it comes down on a hole (insertion), and ``bench_hold.py`` where and why the dropper falls out
+of the gripper (pipette).
 """
 
 from __future__ import annotations
@@ -32,16 +33,24 @@ class ExpertPolicy:
     identity pre- and postprocessors. ``action_noise`` adds Gaussian noise of that standard deviation (in
     action units, 1 = the largest step) to every translation action, from a generator seeded with ``seed``:
     how precise a policy must be for the expert's closed loop to still succeed. ``grip``, when given,
-    replaces every closing gripper command (> 0) by this constant."""
+    replaces every closing gripper command (> 0) by this constant; ``grip_noise`` adds Gaussian noise of
+    that standard deviation to every closing gripper command (how steady a policy's grip must be)."""
 
     def __init__(
-        self, env, quality: str = "good", seed: int = 0, action_noise: float = 0.0, grip: float | None = None
+        self,
+        env,
+        quality: str = "good",
+        seed: int = 0,
+        action_noise: float = 0.0,
+        grip: float | None = None,
+        grip_noise: float = 0.0,
     ):
         from lerobot_vital.envs.experts import ScriptedExpert
 
         self.expert = ScriptedExpert(env, quality, seed=seed)
         self.action_noise = action_noise
         self.grip = grip
+        self.grip_noise = grip_noise
         self.rng = np.random.default_rng(seed)
 
     def reset(self) -> None:
@@ -53,6 +62,8 @@ class ExpertPolicy:
             action[:3] = np.clip(action[:3] + self.action_noise * self.rng.standard_normal(3), -1.0, 1.0)
         if self.grip is not None and action[6] > 0:
             action[6] = self.grip
+        if self.grip_noise and action[6] > 0:
+            action[6] = np.clip(action[6] + self.grip_noise * self.rng.standard_normal(), -1.0, 1.0)
         return torch.from_numpy(action)[None]
 
 
@@ -273,6 +284,45 @@ def run_episodes(env, policy, pre, post, episode: Callable[..., dict], count: in
         env.close()
 
 
+def expert_runs(qualities: list[str], **variants: list) -> list[tuple[str, None, dict]]:
+    """Reference rows for :func:`run_policies`: every scripted-expert quality with every combination of
+    the :class:`ExpertPolicy` keyword values in ``variants`` (e.g. ``action_noise=[0, 0.1]``), each named
+    ``expert:<quality>`` plus its non-default settings."""
+    import itertools
+
+    keys = list(variants)
+    runs = []
+    for quality in qualities:
+        for values in itertools.product(*(variants[k] for k in keys)):
+            kwargs = dict(zip(keys, values, strict=True))
+            tag = "".join(f"+{k}{v:g}" for k, v in kwargs.items() if v)
+            runs.append((f"expert:{quality}{tag}", None, {"quality": quality, **kwargs}))
+    return runs
+
+
+def run_policies(
+    task: str, runs: list[tuple], episode: Callable[..., dict], count: int, seed: int, image_size: int
+) -> dict[str, list[dict]]:
+    """``{name: episodes}`` of :func:`run_episodes` for each ``(name, policy_dir, expert_kwargs)`` run:
+    a LeRobot policy directory (``expert_kwargs`` None) or a scripted expert (``policy_dir`` None, rendered
+    at ``image_size``)."""
+    from lerobot_vital.envs.vital_sim_env import VitalSimEnv
+
+    def identity(x):
+        return x
+
+    results = {}
+    for name, path, expert in runs:
+        if path is None:
+            env = VitalSimEnv(task, "random", image_size)
+            policy, pre, post = ExpertPolicy(env, seed=seed, **expert), identity, identity
+        else:
+            policy, pre, post, size = load_policy_dir(path)
+            env = VitalSimEnv(task, "random", size)
+        results[name] = run_episodes(env, policy, pre, post, episode, count, seed)
+    return results
+
+
 def summarise_reach(episodes: list[dict]) -> dict:
     """Grasp share and median approach; ``rho_offset_closest``: rank correlation of how far each object
     started from the episodes' mean start and how close the gripper came (near +1: the policy goes to
@@ -389,6 +439,116 @@ def summarise_alignment(episodes: list[dict]) -> dict:
         "median_closest_to_goal_cm": median(e["closest_to_goal_cm"] for e in episodes),
         "inserted_pct": pct(e["inserted"] for e in episodes),
         "median_jammed_steps": statistics.median(e["jammed_steps"] for e in episodes),
+    }
+
+
+def hold_episode(env, policy, pre, post, seed: int, goal: str) -> dict:
+    """Pipette: how long the lifted dropper stays in the gripper, and what the gripper was commanded when
+    it fell.
+
+    Runs a whole episode. The dropper is *lifted* while grasped with its bulb more than 1 cm above where
+    it started; a *drop* is a step at which a lifted dropper stops being grasped and its bulb then falls
+    more than 2 cm within 5 steps. Each drop records the gripper command of that step and the one before
+    (``contact_command`` is the command at which the pads just touch the bulb, ``release_command`` the one
+    at which the squeeze force reaches the task's ``RELEASE_FORCE`` and liquid flows), the tip's distance
+    to the red cup and to the commanded cup, and the liquid left. ``held_commands`` are the gripper
+    commands of every lifted step.
+    """
+    from lerobot_vital.envs import scene
+    from lerobot_vital.envs.experts import grip_command
+
+    task = env.unwrapped.task_logic
+    if task.name != "pipette":
+        raise ValueError(f"hold_episode: task {task.name!r} has no dropper (use pipette)")
+    series: list[tuple] = []
+
+    def stop(step: int, info: dict) -> bool:
+        tip = task.tip()
+        series.append(
+            (
+                task.grasped,
+                float(task.object_pos()[2]),
+                float(np.linalg.norm(tip[:2] - task.red_cup())),
+                float(np.linalg.norm(tip[:2] - task.cups[goal])),
+                float(task.remaining),
+            )
+        )
+        return False
+
+    prefix, info = run_steered_episode(env, policy, pre, post, seed, goal, stop=stop)
+    grips = [float(a[6]) for a in prefix[: len(series)]]  # stop() is not called on the episode's last step
+    grasped = [s[0] for s in series]
+    bulb_z = np.array([s[1] for s in series])
+    start_z = bulb_z[0]  # after the first step: the gripper starts above the dropper
+    lifted = [g and z > start_z + 0.01 for g, z in zip(grasped, bulb_z, strict=True)]
+    drops = []
+    for k in range(1, len(series)):
+        if lifted[k - 1] and not grasped[k] and bulb_z[k - 1] - bulb_z[min(k + 5, len(series) - 1)] > 0.02:
+            drops.append(
+                {
+                    "step": k,
+                    "command": grips[k],
+                    "previous_command": grips[k - 1],
+                    "to_red_cup_cm": 100 * series[k][2],
+                    "to_goal_cup_cm": 100 * series[k][3],
+                    "remaining": series[k][4],
+                }
+            )
+    half_width = scene.BULB_HALF[1]
+    return {
+        "seed": seed,
+        "goal": goal,
+        "grasp_step": next((k for k, g in enumerate(grasped) if g), None),
+        "lifted_steps": int(sum(lifted)),
+        "held_commands": [g for g, up in zip(grips, lifted, strict=True) if up],
+        "drops": drops,
+        "contact_command": grip_command(half_width, 0.0),
+        "release_command": grip_command(half_width, task.RELEASE_FORCE),
+        "first_cup": task.first_cup,
+        "transferred": float(info.get("transferred", 0.0)),
+        "visual_success": bool(info["visual_success"]),
+        "contact_success": bool(info["contact_success"]),
+    }
+
+
+def summarise_hold(episodes: list[dict]) -> dict:
+    """Shares of episodes that grasped, lifted and dropped the dropper; the lifted steps' gripper commands
+    against the contact and release commands; the drops' commands; where the drops happened."""
+    if not episodes:
+        raise ValueError("summarise_hold: no episodes")
+    contact, release = episodes[0]["contact_command"], episodes[0]["release_command"]
+    held = np.array([c for e in episodes for c in e["held_commands"]], dtype=float)
+    drops = [d for e in episodes for d in e["drops"]]
+    count = len(episodes)
+
+    def pct(n: int, of: int) -> float | None:
+        return 100.0 * n / of if of else None
+
+    def median(values) -> float | None:
+        values = list(values)
+        return statistics.median(values) if values else None
+
+    lifted = [e for e in episodes if e["lifted_steps"]]
+    return {
+        "episodes": count,
+        "contact_command": contact,
+        "release_command": release,
+        "grasped_pct": pct(sum(e["grasp_step"] is not None for e in episodes), count),
+        "lifted_pct": pct(len(lifted), count),
+        "median_lifted_steps": median(e["lifted_steps"] for e in lifted),
+        "dropped_pct": pct(sum(bool(e["drops"]) for e in episodes), count),
+        "drops": len(drops),
+        "held_command_mean": float(held.mean()) if held.size else None,
+        "held_command_std": float(held.std()) if held.size else None,
+        "held_below_contact_pct": pct(int((held < contact).sum()), held.size),
+        "held_above_release_pct": pct(int((held > release).sum()), held.size),
+        "drops_at_or_after_command_below_contact_pct": pct(
+            sum(min(d["command"], d["previous_command"]) < contact for d in drops), len(drops)
+        ),
+        "median_drop_command": median(d["command"] for d in drops),
+        "drops_within_5cm_of_red_cup_pct": pct(sum(d["to_red_cup_cm"] < 5 for d in drops), len(drops)),
+        "reached_a_cup_pct": pct(sum(e["first_cup"] is not None for e in episodes), count),
+        "visual_success_pct": pct(sum(e["visual_success"] for e in episodes), count),
     }
 
 

@@ -10,8 +10,11 @@ from lerobot_vital.envs.vital_sim_env import VitalSimEnv
 from lerobot_vital.experiment.diagnostics import (
     ExpertPolicy,
     alignment_episode,
+    expert_runs,
+    hold_episode,
     reach_episode,
     summarise_alignment,
+    summarise_hold,
     summarise_reach,
 )
 
@@ -113,3 +116,56 @@ def test_alignment_separates_the_good_expert_from_the_misaligned_one():
 
     with pytest.raises(ValueError, match="'wipe'"):
         alignment_episode(VitalSimEnv("wipe", image_size=16), StillPolicy(), identity, identity, 1, "orange")
+
+
+class LetGoPolicy(ExpertPolicy):
+    """The scripted expert, until the dropper's bulb is ``height`` above where it started: then it opens."""
+
+    def __init__(self, env, height: float, **kwargs):
+        super().__init__(env, **kwargs)
+        self.task, self.height, self.start = env.unwrapped.task_logic, height, None
+
+    def select_action(self, batch):
+        action = super().select_action(batch)
+        z = float(self.task.object_pos()[2])
+        self.start = z if self.start is None else self.start
+        if z > self.start + self.height:
+            action[0, 6] = -1.0
+        return action
+
+
+def test_hold_finds_the_drops_and_the_commands_that_caused_them():
+    env = VitalSimEnv("pipette", image_size=16)
+    good = [hold_episode(env, ExpertPolicy(env, seed=s), identity, identity, s, "yellow") for s in (1, 2)]
+    shaky = hold_episode(env, ExpertPolicy(env, seed=1, grip_noise=0.1), identity, identity, 1, "yellow")
+    let_go = hold_episode(env, LetGoPolicy(env, 0.04, seed=1), identity, identity, 1, "yellow")
+    env.close()
+    for e in good:
+        assert e["grasp_step"] is not None and e["lifted_steps"] > 100 and not e["drops"]
+        assert e["first_cup"] == "yellow" and e["visual_success"]
+        held = np.array(e["held_commands"])
+        assert len(held) == e["lifted_steps"] and (held > e["contact_command"]).all()
+    assert e["contact_command"] < e["release_command"]
+    assert shaky["drops"] and min(d["command"] for d in shaky["drops"]) < shaky["contact_command"]
+    assert len(let_go["drops"]) == 1 and let_go["drops"][0]["command"] == -1.0
+    drop = let_go["drops"][0]
+    assert drop["to_red_cup_cm"] < 1.0 and drop["remaining"] == pytest.approx(1.0, abs=0.5)
+    assert let_go["first_cup"] is None
+
+    summary = summarise_hold([*good, let_go])
+    assert summary["grasped_pct"] == 100 and summary["dropped_pct"] == pytest.approx(100 / 3)
+    assert summary["drops"] == 1 and summary["drops_at_or_after_command_below_contact_pct"] == 100
+    assert summary["drops_within_5cm_of_red_cup_pct"] == 100 and summary["median_drop_command"] == -1.0
+    assert summary["reached_a_cup_pct"] == pytest.approx(200 / 3)
+    assert summarise_hold(good)["median_drop_command"] is None
+
+    with pytest.raises(ValueError, match="'wipe'"):
+        hold_episode(VitalSimEnv("wipe", image_size=16), StillPolicy(), identity, identity, 1, "orange")
+
+
+def test_expert_runs_name_every_combination_of_their_settings():
+    runs = expert_runs(["good", "misaligned"], action_noise=[0.0, 0.1], grip=[None, 0.5])
+    assert len(runs) == 8 and all(path is None for _, path, _ in runs)
+    names = {name: kwargs for name, _, kwargs in runs}
+    assert names["expert:good"] == {"quality": "good", "action_noise": 0.0, "grip": None}
+    assert names["expert:misaligned+action_noise0.1+grip0.5"]["grip"] == 0.5
