@@ -19,15 +19,23 @@ import argparse
 import time
 from pathlib import Path
 
-import torch
-
 
 def main() -> None:
+    from lerobot_vital.experiment.diagnostics import (
+        add_policy_and_expert_arguments,
+        cell,
+        expert_runs,
+        hold_episode,
+        parse_policy_and_expert_arguments,
+        print_markdown_table,
+        run_policies,
+        summarise_hold,
+        write_policy_results,
+    )
+
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--policy_path", nargs="*", default=[], help="LeRobot policy directories")
-    parser.add_argument("--experts", nargs="*", default=[], help="scripted-expert qualities to add")
     parser.add_argument(
         "--expert_grip_noise",
         nargs="*",
@@ -35,26 +43,8 @@ def main() -> None:
         default=[0.0],
         help="gripper-command noise std per expert row",
     )
-    parser.add_argument("--episodes", type=int, default=10, help="episodes per policy, goals alternating")
-    parser.add_argument("--seed", type=int, default=100000, help="first env seed")
-    parser.add_argument("--image_size", type=int, default=64, help="camera size for the expert rows")
-    parser.add_argument("--threads", type=int, default=1, help="torch threads")
-    parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "hold.json"))
-    args = parser.parse_args()
-    if not args.policy_path and not args.experts:
-        parser.error("give --policy_path and/or --experts")
-    torch.set_num_threads(args.threads)
-    args.task = "pipette"
-
-    from lerobot_vital.experiment.diagnostics import (
-        cell,
-        expert_runs,
-        hold_episode,
-        print_markdown_table,
-        run_policies,
-        summarise_hold,
-        write_policy_results,
-    )
+    add_policy_and_expert_arguments(parser, str(Path(__file__).parent / "results" / "hold.json"))
+    args = parse_policy_and_expert_arguments(parser, "pipette")
 
     runs = expert_runs(args.experts, grip_noise=args.expert_grip_noise)
     runs += [(p, p, None) for p in args.policy_path]

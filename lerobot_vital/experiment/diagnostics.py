@@ -244,6 +244,29 @@ def add_common_arguments(parser, default_out: str, episodes: int) -> None:
     parser.add_argument("--out", default=default_out)
 
 
+def add_policy_and_expert_arguments(parser, default_out: str) -> None:
+    """The arguments of a benchmark that runs whole episodes of LeRobot policy directories and scripted
+    experts side by side (``bench_alignment.py``, ``bench_hold.py``)."""
+    parser.add_argument("--policy_path", nargs="*", default=[], help="LeRobot policy directories")
+    parser.add_argument("--experts", nargs="*", default=[], help="scripted-expert qualities to add")
+    parser.add_argument("--episodes", type=int, default=10, help="episodes per policy, goals alternating")
+    parser.add_argument("--seed", type=int, default=100000, help="first env seed")
+    parser.add_argument("--image_size", type=int, default=64, help="camera size for the expert rows")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    parser.add_argument("--out", default=default_out)
+
+
+def parse_policy_and_expert_arguments(parser, task: str):
+    """Parse ``parser``'s arguments (see :func:`add_policy_and_expert_arguments`) for ``task``; at least one
+    policy or expert is required. Sets torch's thread count."""
+    args = parser.parse_args()
+    if not args.policy_path and not args.experts:
+        parser.error("give --policy_path and/or --experts")
+    torch.set_num_threads(args.threads)
+    args.task = task
+    return args
+
+
 def reach_episode(env, policy, pre, post, seed: int, goal: str, max_steps: int) -> dict:
     """Run ``policy`` until the object is first grasped or ``max_steps``; closest approach before that."""
     task, data = env.unwrapped.task_logic, env.unwrapped.data
