@@ -197,7 +197,7 @@ class TaskRun:
         # adding rollouts trains new models instead of resuming (or reusing) the demo-trained ones
         suffix = "" if self.with_rollouts else "_demos"
         self.world_models = self.dir / f"world_model{suffix}"
-        self.verifiers = self.dir / f"verifiers{suffix}"
+        self.verifiers = self.dir / f"verifiers{suffix}"  # logs are named after these folders too
         self.logs = self.dir / "logs"
 
     # --- helpers ----------------------------------------------------------------------------------
@@ -357,7 +357,7 @@ class TaskRun:
                 *([f"--hub_repo_id={self.repo('world-model-' + name)}"] if self.cfg.push_to_hub else []),
                 *self.cfg.world_model_args,
             ],
-            f"world_model_{name}.log",
+            f"{self.world_models.name}_{name}.log",
         )
 
     def stage_world_model(self) -> None:
@@ -382,7 +382,7 @@ class TaskRun:
                 f"--device={self.cfg.device}",
                 *self.cfg.verifier_args,
             ],
-            "verifiers.log",
+            f"{self.verifiers.name}.log",
         )
 
     def stage_eval_models(self) -> None:
@@ -400,7 +400,7 @@ class TaskRun:
                     f"--output_dir={out}",
                     f"--cache.cache_dir={self.cache_dir(name)}",
                 ],
-                f"eval_world_model_{name}.log",
+                f"eval_{self.world_models.name}_{name}.log",
             )
         out = self.verifiers / "eval"
         if not (out / "preference_accuracy.json").is_file():
@@ -415,7 +415,7 @@ class TaskRun:
                     f"--output_dir={out}",
                     f"--phase_plans=[{self.phase_plan()}]",
                 ],
-                "eval_verifiers.log",
+                f"eval_{self.verifiers.name}.log",
             )
 
     def stage_bundle(self) -> None:
