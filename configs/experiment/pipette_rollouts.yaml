@@ -4,6 +4,7 @@
 # (benchmarks/bench_hold.py), so only rollouts show the world model what a drop looks like.
 # The base policy is the finished run of pipette_bundle.yaml with --base_steps=10000 in the same root:
 #   lerobot-vital-experiment --config_path=configs/experiment/pipette_rollouts.yaml --root=<that root>
+# Results in benchmarks/results/pipette_rollouts: no better than the demonstration-trained models (README).
 root: outputs/vital_sim_pipette
 tasks: [pipette]
 stages: [demos, base, rollouts, wm_data, world_model, verifiers, eval_models, eval, report]
