@@ -13,6 +13,7 @@ of the gripper (pipette).
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import platform
@@ -311,8 +312,6 @@ def expert_runs(qualities: list[str], **variants: list) -> list[tuple[str, None,
     """Reference rows for :func:`run_policies`: every scripted-expert quality with every combination of
     the :class:`ExpertPolicy` keyword values in ``variants`` (e.g. ``action_noise=[0, 0.1]``), each named
     ``expert:<quality>`` plus its non-default settings."""
-    import itertools
-
     keys = list(variants)
     runs = []
     for quality in qualities:
@@ -346,6 +345,12 @@ def run_policies(
     return results
 
 
+def _median(values) -> float | None:
+    """Median of the values that are not None, or None if there are none."""
+    values = [v for v in values if v is not None]
+    return statistics.median(values) if values else None
+
+
 def summarise_reach(episodes: list[dict]) -> dict:
     """Grasp share and median approach; ``rho_offset_closest``: rank correlation of how far each object
     started from the episodes' mean start and how close the gripper came (near +1: the policy goes to
@@ -361,9 +366,7 @@ def summarise_reach(episodes: list[dict]) -> dict:
         "rho_offset_closest": spearman(offsets, [e["closest_xy_cm"] for e in episodes]),
         "median_closest_xy_cm": statistics.median(e["closest_xy_cm"] for e in episodes),
         "median_height_at_closest_cm": statistics.median(e["height_at_closest_cm"] for e in episodes),
-        "median_grasp_step": (
-            statistics.median(e["grasp_step"] for e in episodes if e["grasped"]) if any(grasped) else None
-        ),
+        "median_grasp_step": _median(e["grasp_step"] for e in episodes if e["grasped"]),
     }
 
 
@@ -442,10 +445,6 @@ def summarise_alignment(episodes: list[dict]) -> dict:
         flags = list(flags)
         return 100.0 * sum(flags) / len(flags) if flags else float("nan")
 
-    def median(values) -> float | None:
-        values = [v for v in values if v is not None]
-        return statistics.median(values) if values else None
-
     offsets = [e["attempt_offset_mm"] for e in episodes if e["attempt_offset_mm"] is not None]
     clearance_mm = 1000 * (scene.HOLE_HALF - scene.PEG_RADIUS)
     return {
@@ -453,13 +452,13 @@ def summarise_alignment(episodes: list[dict]) -> dict:
         "grasped_pct": pct(e["grasp_step"] is not None for e in episodes),
         "attempted_pct": pct(e["attempt_step"] is not None for e in episodes),
         "attempt_at_goal_hole_pct": pct(e["attempt_at_goal_hole"] for e in episodes),
-        "median_attempt_offset_mm": median(offsets),
+        "median_attempt_offset_mm": _median(offsets),
         "attempts_within_clearance_pct": pct(o <= clearance_mm for o in offsets),
         "attempts_within_align_tolerance_pct": pct(
             o <= 1000 * InsertionTask.ALIGN_TOLERANCE for o in offsets
         ),
-        "median_best_hover_offset_mm": median(e["best_hover_offset_mm"] for e in episodes),
-        "median_closest_to_goal_cm": median(e["closest_to_goal_cm"] for e in episodes),
+        "median_best_hover_offset_mm": _median(e["best_hover_offset_mm"] for e in episodes),
+        "median_closest_to_goal_cm": _median(e["closest_to_goal_cm"] for e in episodes),
         "inserted_pct": pct(e["inserted"] for e in episodes),
         "median_jammed_steps": statistics.median(e["jammed_steps"] for e in episodes),
     }
@@ -547,10 +546,6 @@ def summarise_hold(episodes: list[dict]) -> dict:
     def pct(n: int, of: int) -> float | None:
         return 100.0 * n / of if of else None
 
-    def median(values) -> float | None:
-        values = list(values)
-        return statistics.median(values) if values else None
-
     lifted = [e for e in episodes if e["lifted_steps"]]
     return {
         "episodes": count,
@@ -558,7 +553,7 @@ def summarise_hold(episodes: list[dict]) -> dict:
         "release_command": release,
         "grasped_pct": pct(sum(e["grasp_step"] is not None for e in episodes), count),
         "lifted_pct": pct(len(lifted), count),
-        "median_lifted_steps": median(e["lifted_steps"] for e in lifted),
+        "median_lifted_steps": _median(e["lifted_steps"] for e in lifted),
         "dropped_pct": pct(sum(bool(e["drops"]) for e in episodes), count),
         "drops": len(drops),
         "held_command_mean": float(held.mean()) if held.size else None,
@@ -568,7 +563,7 @@ def summarise_hold(episodes: list[dict]) -> dict:
         "drops_at_or_after_command_below_contact_pct": pct(
             sum(min(d["command"], d["previous_command"]) < contact for d in drops), len(drops)
         ),
-        "median_drop_command": median(d["command"] for d in drops),
+        "median_drop_command": _median(d["command"] for d in drops),
         "drops_within_5cm_of_red_cup_pct": pct(sum(d["to_red_cup_cm"] < 5 for d in drops), len(drops)),
         "reached_a_cup_pct": pct(sum(e["first_cup"] is not None for e in episodes), count),
         "visual_success_pct": pct(sum(e["visual_success"] for e in episodes), count),
