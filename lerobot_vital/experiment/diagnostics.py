@@ -474,7 +474,8 @@ def hold_episode(env, policy, pre, post, seed: int, goal: str) -> dict:
     (``contact_command`` is the command at which the pads just touch the bulb, ``release_command`` the one
     at which the squeeze force reaches the task's ``RELEASE_FORCE`` and liquid flows), the tip's distance
     to the red cup and to the commanded cup, and the liquid left. ``held_commands`` are the gripper
-    commands of every lifted step.
+    commands of every lifted step, ``held_command_changes`` the absolute change of the command from one
+    lifted step to the next (how jittery the grip is while it carries).
     """
     from lerobot_vital.envs import scene
     from lerobot_vital.envs.experts import grip_command
@@ -523,6 +524,9 @@ def hold_episode(env, policy, pre, post, seed: int, goal: str) -> dict:
         "grasp_step": next((k for k, g in enumerate(grasped) if g), None),
         "lifted_steps": int(sum(lifted)),
         "held_commands": [g for g, up in zip(grips, lifted, strict=True) if up],
+        "held_command_changes": [
+            abs(grips[k] - grips[k - 1]) for k in range(1, len(grips)) if lifted[k - 1] and lifted[k]
+        ],
         "drops": drops,
         "contact_command": grip_command(half_width, 0.0),
         "release_command": grip_command(half_width, task.RELEASE_FORCE),
@@ -533,13 +537,20 @@ def hold_episode(env, policy, pre, post, seed: int, goal: str) -> dict:
     }
 
 
+#: a change of the gripper command between two lifted steps larger than this is a jump: the expert holds
+#: 0.05-0.09 above the contact command, so one such jump down can open the pads off the bulb.
+GRIP_JUMP = 0.05
+
+
 def summarise_hold(episodes: list[dict]) -> dict:
     """Shares of episodes that grasped, lifted and dropped the dropper; the lifted steps' gripper commands
-    against the contact and release commands; the drops' commands; where the drops happened."""
+    against the contact and release commands, and how much they change from step to step; the drops'
+    commands; where the drops happened."""
     if not episodes:
         raise ValueError("summarise_hold: no episodes")
     contact, release = episodes[0]["contact_command"], episodes[0]["release_command"]
     held = np.array([c for e in episodes for c in e["held_commands"]], dtype=float)
+    changes = np.array([c for e in episodes for c in e["held_command_changes"]], dtype=float)
     drops = [d for e in episodes for d in e["drops"]]
     count = len(episodes)
 
@@ -560,6 +571,8 @@ def summarise_hold(episodes: list[dict]) -> dict:
         "held_command_std": float(held.std()) if held.size else None,
         "held_below_contact_pct": pct(int((held < contact).sum()), held.size),
         "held_above_release_pct": pct(int((held > release).sum()), held.size),
+        "held_command_change_median": float(np.median(changes)) if changes.size else None,
+        "held_command_jumps_pct": pct(int((changes > GRIP_JUMP).sum()), changes.size),
         "drops_at_or_after_command_below_contact_pct": pct(
             sum(min(d["command"], d["previous_command"]) < contact for d in drops), len(drops)
         ),

@@ -158,6 +158,11 @@ def test_hold_finds_the_drops_and_the_commands_that_caused_them():
     assert summary["drops_within_5cm_of_red_cup_pct"] == 100 and summary["median_drop_command"] == -1.0
     assert summary["reached_a_cup_pct"] == pytest.approx(200 / 3)
     assert summarise_hold(good)["median_drop_command"] is None
+    # the expert's grip is piecewise constant; noise on every command makes it jump from step to step
+    steady, jittery = summarise_hold(good), summarise_hold([shaky])
+    assert steady["held_command_change_median"] == 0.0 and steady["held_command_jumps_pct"] < 5
+    assert jittery["held_command_change_median"] > 0.02 and jittery["held_command_jumps_pct"] > 15
+    assert all(len(e["held_command_changes"]) == e["lifted_steps"] - 1 for e in good)
 
     with pytest.raises(ValueError, match="'wipe'"):
         hold_episode(VitalSimEnv("wipe", image_size=16), StillPolicy(), identity, identity, 1, "orange")
