@@ -2,6 +2,7 @@
 # base policy without the random-crop augmentation, the joint world model with the tactile-only and
 # vision-only ablations, the verifiers, all on the demonstrations alone; every method at 10 trials per goal.
 #   lerobot-vital-experiment --config_path=configs/experiment/pipette_bundle.yaml
+# The README's later pipette tables resume the same base run with --base_steps=10000 and --base_steps=16000.
 # Base policy and models on the two cores at once (the second process needs no base policy):
 #   lerobot-vital-experiment --config_path=configs/experiment/pipette_bundle.yaml --stages='[demos,base]'
 #   lerobot-vital-experiment --config_path=configs/experiment/pipette_bundle.yaml --stages='[demos,world_model,ablations,verifiers,eval_models]'
