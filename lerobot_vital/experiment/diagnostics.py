@@ -571,7 +571,7 @@ def summarise_hold(episodes: list[dict]) -> dict:
         "held_command_std": float(held.std()) if held.size else None,
         "held_below_contact_pct": pct(int((held < contact).sum()), held.size),
         "held_above_release_pct": pct(int((held > release).sum()), held.size),
-        "held_command_change_median": float(np.median(changes)) if changes.size else None,
+        "held_command_change_median": _median(changes.tolist()),
         "held_command_jumps_pct": pct(int((changes > GRIP_JUMP).sum()), changes.size),
         "drops_at_or_after_command_below_contact_pct": pct(
             sum(min(d["command"], d["previous_command"]) < contact for d in drops), len(drops)
