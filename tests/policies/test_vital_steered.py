@@ -251,6 +251,25 @@ def test_phase_switch_and_timing_in_trace(tiny_policy_dir, tmp_path):
     assert policy._trackers is None
 
 
+@pytest.mark.parametrize("switch_on", ["imagined", "observed"])
+def test_phase_switch_reads_the_imagined_or_the_real_frame(tiny_policy_dir, switch_on):
+    policy = _policy(tiny_policy_dir, num_candidates=3, phase_switch_on=switch_on)
+    # The imagined goal is reached (the 3 candidates score 1); the real frame (scored alone) is not.
+    policy.visual_verifier.score = lambda frames, text: torch.full(
+        (frames.shape[0],), float(frames.shape[0] > 1)
+    )
+    for s in range(8 * 3):
+        policy.select_action(_batch(seed=s))
+    records = policy.trace
+    assert all(r["visual_reward"] == 1.0 for r in records)
+    if switch_on == "imagined":
+        assert [r["phase"] for r in records] == [0, 1, 1]
+        assert all(r["observed_visual_reward"] is None for r in records)
+    else:
+        assert [r["phase"] for r in records] == [0, 0, 0]
+        assert all(r["observed_visual_reward"] == 0.0 for r in records)
+
+
 def test_save_load_round_trip(tiny_policy_dir, tmp_path):
     policy = _policy(tiny_policy_dir, mode="base", num_candidates=2)
     policy.save_pretrained(tmp_path / "steered")
@@ -271,6 +290,8 @@ def test_bad_input_errors(tiny_policy_dir, tmp_path):
         VitalSteeredConfig(mode="best")
     with pytest.raises(ValueError, match="num_candidates"):
         VitalSteeredConfig(num_candidates=0)
+    with pytest.raises(ValueError, match="policy.phase_switch_on='later'"):
+        VitalSteeredConfig(phase_switch_on="later")
     with pytest.raises(ValueError, match="edit_steps=9 is larger"):
         _policy(tiny_policy_dir, edit_steps=9)
     with pytest.raises(ValueError, match="action_dim=6"):

@@ -10,6 +10,8 @@ from lerobot.optim.optimizers import AdamWConfig
 
 from lerobot_vital.steering.steerer import MODES, TACTILE_MODES, VISUAL_MODES
 
+PHASE_SWITCH_SOURCES = ("imagined", "observed")
+
 
 @PreTrainedConfig.register_subclass("vital_steered")
 @dataclass
@@ -47,6 +49,12 @@ class VitalSteeredConfig(PreTrainedConfig):
             steps, as strongly, as ViTaL's edit does. 0 guides every step (DynaGuide-style); on the
             simulated insertion task that grasped the peg in 0 of 20 trials, 4 in 8 (the base policy 12).
         phase_threshold: visual reward in [0, 1] that advances a phase whose plan gives no explicit rule.
+        phase_switch_on: which visual reward a ``visual_threshold`` phase rule reads. ``imagined`` (the
+            paper's App. H) reads the best candidate's score on its imagined final frame; ``observed`` reads
+            the verifier's score on the current real frame, so a world model that imagines the goal reached
+            cannot end a phase early. Tactile-only modes have no imagined scores and always read the real
+            frame. The trace records both (``visual_reward``, and ``observed_visual_reward`` where the real
+            frame is scored).
         min_visual_spread: visual scores spread over the candidates (max - min) by less than this are
             taken as uninformative: visual lookahead and ViTaL execute the first sample, a plain
             base-policy chunk (ViTaL does not edit it: there is no selected mode to refine), and naive
@@ -76,6 +84,7 @@ class VitalSteeredConfig(PreTrainedConfig):
     guidance_scale: float = 10.0
     guidance_steps: int = 4
     phase_threshold: float = 0.7
+    phase_switch_on: str = "imagined"
     min_visual_spread: float = 0.0
     verifier_camera: str = "observation.images.front"
     num_inference_steps: int | None = None
@@ -108,6 +117,10 @@ class VitalSteeredConfig(PreTrainedConfig):
             raise ValueError(f"policy.lookahead_horizon must be >= 1, got {self.lookahead_horizon}")
         if not 0.0 <= self.min_visual_spread <= 1.0:
             raise ValueError(f"policy.min_visual_spread must be in [0, 1], got {self.min_visual_spread}")
+        if self.phase_switch_on not in PHASE_SWITCH_SOURCES:
+            raise ValueError(
+                f"policy.phase_switch_on={self.phase_switch_on!r} is not one of {list(PHASE_SWITCH_SOURCES)}"
+            )
         if not 0.0 <= self.phase_threshold <= 1.0:
             raise ValueError(f"policy.phase_threshold must be in [0, 1], got {self.phase_threshold}")
 

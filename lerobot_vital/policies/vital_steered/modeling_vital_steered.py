@@ -308,10 +308,13 @@ class VitalSteeredPolicy(PreTrainedPolicy):
     def _after_step(self, result: SteeringResult, raw: dict[str, Tensor] | None, phases: list[Phase]) -> None:
         best_visual = result.best_visual()
         vv = self.visual_verifier
-        if result.visual_scores is None and vv is not None and raw is not None:
-            # Tactile-only modes: phase switches are judged on the real frame.
+        # Tactile-only modes have no imagined scores: their phase switches are judged on the real frame.
+        on_real = result.visual_scores is None or self.config.phase_switch_on == "observed"
+        observed: list[float | None] = [None] * len(phases)
+        if on_real and vv is not None and raw is not None:
             frames = raw[self.config.verifier_camera]
-            best_visual = [float(vv.score(frames[b : b + 1], p.visual)[0]) for b, p in enumerate(phases)]
+            observed = [float(vv.score(frames[b : b + 1], p.visual)[0]) for b, p in enumerate(phases)]
+        switch_on = observed if on_real else best_visual
         if vv is not None and raw is not None and raw[self.config.verifier_camera].shape[0] == 1:
             vv.observe(raw[self.config.verifier_camera][0])
         for b, tracker in enumerate(self._trackers):
@@ -323,7 +326,8 @@ class VitalSteeredPolicy(PreTrainedPolicy):
                 "visual_text": phases[b].visual,
                 "tactile_text": phases[b].tactile,
                 "chosen": result.chosen[b],
-                "visual_reward": best_visual[b],
+                "visual_reward": best_visual[b] if result.visual_scores is not None else observed[b],
+                "observed_visual_reward": observed[b],
                 "visual_scores": None if result.visual_scores is None else result.visual_scores[b].tolist(),
                 "tactile_rewards": None
                 if result.tactile_rewards is None
@@ -335,7 +339,7 @@ class VitalSteeredPolicy(PreTrainedPolicy):
                 else result.visual_informative[b],
                 "timing_ms": result.timing_ms,
             }
-            switched = tracker.update(best_visual[b], self.sampler.n_action_steps)
+            switched = tracker.update(switch_on[b], self.sampler.n_action_steps)
             record["phase_switch"] = switched
             if switched and vv is not None and b == 0:
                 vv.reset()  # a fresh verifier context per phase
