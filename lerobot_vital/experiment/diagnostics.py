@@ -7,8 +7,9 @@ steering step a callback sees the executed prefix and the policy's ``last_steeri
 The benchmarks ``bench_selection.py`` (visual mode selection) and ``bench_editing.py`` (tactile editing)
 are built on this; ``bench_reach.py`` runs plain base-policy checkpoints through the same loop to see
 whether they reach and grasp the object at all, ``bench_alignment.py`` measures how well aligned the
-peg is when it comes down on a hole (insertion), and ``bench_hold.py`` where and why the dropper falls out
-of the gripper (pipette).
+peg is when it comes down on a hole (insertion), ``bench_hold.py`` where and why the dropper falls out
+of the gripper (pipette), and ``bench_phase_switch.py`` where a phase plan's first visual objective is
+judged reached, on the real frames and on the steered policy's imagined ones (pipette).
 """
 
 from __future__ import annotations
@@ -581,6 +582,117 @@ def summarise_hold(episodes: list[dict]) -> dict:
         "reached_a_cup_pct": pct(sum(e["first_cup"] is not None for e in episodes), count),
         "visual_success_pct": pct(sum(e["visual_success"] for e in episodes), count),
     }
+
+
+def phase_switch_episode(
+    env,
+    policy,
+    pre,
+    post,
+    seed: int,
+    goal: str,
+    verifiers: dict,
+    plans: dict,
+    camera: str = "observation.images.front",
+    threshold: float = 0.7,
+    every: int = 8,
+) -> dict:
+    """Pipette: when does the first phase's visual objective pass ``threshold``, and where is the dropper
+    then?
+
+    Runs a whole episode. Every ``every`` steps (the steering steps of an 8-action chunk) it keeps the real
+    ``camera`` frame and the simulator's state: whether the dropper is *lifted* (grasped, bulb more than
+    1 cm above its start) and the tip's distance to the commanded cup. Each of ``verifiers`` (``{name:
+    visual verifier}``) then scores every kept frame on its own under the first phase's visual text of
+    ``plans`` (``{instruction: PhasePlan}``); a steered ``policy`` also reports its own per-step visual
+    reward (the best candidate's imagined score, or the real one with ``phase_switch_on=observed``) from its
+    trace. For each, the first step at or over ``threshold`` in the first phase and the state there.
+    """
+    task = env.unwrapped.task_logic
+    if task.name != "pipette":
+        raise ValueError(f"phase_switch_episode: task {task.name!r} is not pipette")
+    states: list[dict] = []
+    frames: list[torch.Tensor] = []
+    start_z: list[float] = []
+
+    def observe(batch: dict):
+        step = len(states)
+        bulb_z = float(task.object_pos()[2])
+        if not start_z:
+            start_z.append(bulb_z)
+        states.append(
+            {
+                "lifted": bool(task.grasped) and bulb_z > start_z[0] + 0.01,
+                "to_goal_cup_cm": 100 * float(np.linalg.norm(task.tip()[:2] - task.cups[goal])),
+            }
+        )
+        if step % every == 0:
+            frames.append(batch[camera][0].clone())
+        return pre(batch)
+
+    trace = getattr(policy, "trace", None)
+    first_record = len(trace) if trace is not None else 0
+    _, info = run_steered_episode(env, policy, observe, post, seed, goal)
+    instruction = env.unwrapped.task_description
+    if instruction not in plans:
+        raise KeyError(f"phase_switch_episode: no phase plan for {instruction!r}; known: {sorted(plans)}")
+    text = plans[instruction].phases[0].visual
+    kept_steps = list(range(0, len(states), every))
+
+    def first_pass(steps: list[int], rewards: list[float]) -> dict:
+        step = next((s for s, r in zip(steps, rewards, strict=True) if r >= threshold), None)
+        return {
+            "rewards": rewards,
+            "pass_step": step,
+            "lifted_at_pass": None if step is None else states[step]["lifted"],
+            "to_goal_cup_cm_at_pass": None if step is None else states[step]["to_goal_cup_cm"],
+        }
+
+    scored = {}
+    with torch.inference_mode():
+        for name, verifier in verifiers.items():
+            rewards = verifier.score(torch.stack(frames), text).float().tolist()
+            scored[name] = first_pass(kept_steps, rewards)
+    if trace is not None:
+        records = [r for r in trace[first_record:] if r["phase"] == 0 and r["visual_reward"] is not None]
+        scored["policy"] = first_pass([r["step"] for r in records], [r["visual_reward"] for r in records])
+    return {
+        "seed": seed,
+        "goal": goal,
+        "lifted_steps": sum(s["lifted"] for s in states),
+        "closest_to_goal_cup_cm": min(s["to_goal_cup_cm"] for s in states),
+        "first_cup": task.first_cup,
+        "visual_success": bool(info["visual_success"]),
+        "contact_success": bool(info["contact_success"]),
+        "scores": scored,
+    }
+
+
+def summarise_phase_switch(episodes: list[dict], reach_cm: float) -> dict:
+    """Per scorer (each verifier, and ``policy`` for a steered policy's own rewards): the share of
+    episodes whose first phase passes, the share that pass while the dropper is not lifted (a false pass:
+    nothing can be over the cup), the share that pass with the tip more than ``reach_cm`` from the commanded
+    cup, and the median step and tip distance at the pass."""
+    if not episodes:
+        raise ValueError("summarise_phase_switch: no episodes")
+    count = len(episodes)
+    out = {
+        "episodes": count,
+        "lifted_pct": 100.0 * sum(e["lifted_steps"] > 0 for e in episodes) / count,
+        "reached_goal_cup_pct": 100.0 * sum(e["first_cup"] == e["goal"] for e in episodes) / count,
+    }
+    for name in episodes[0]["scores"]:
+        passes = [e["scores"][name] for e in episodes if e["scores"][name]["pass_step"] is not None]
+        out[name] = {
+            "passed_pct": 100.0 * len(passes) / count,
+            "passed_not_lifted_pct": 100.0 * sum(not p["lifted_at_pass"] for p in passes) / count,
+            "passed_away_from_cup_pct": 100.0
+            * sum(p["to_goal_cup_cm_at_pass"] > reach_cm for p in passes)
+            / count,
+            "median_pass_step": _median(p["pass_step"] for p in passes),
+            "median_to_goal_cup_cm_at_pass": _median(p["to_goal_cup_cm_at_pass"] for p in passes),
+        }
+    return out
 
 
 def image_features(policy, batch: dict, camera: str, random_crop: bool = False) -> torch.Tensor:

@@ -174,3 +174,78 @@ def test_expert_runs_name_every_combination_of_their_settings():
     names = {name: kwargs for name, _, kwargs in runs}
     assert names["expert:good"] == {"quality": "good", "action_noise": 0.0, "grip": None}
     assert names["expert:misaligned+action_noise0.1+grip0.5"]["grip"] == 0.5
+
+
+class FrameIndexVerifier:
+    """Scores the k-th frame it is given 1.0 from frame ``first`` on, 0.0 before (``first=None``: never)."""
+
+    def __init__(self, first: int | None):
+        self.first = first
+
+    def score(self, frames, text):
+        assert frames.ndim == 4 and "yellow cup" in text  # the first phase's objective for the yellow goal
+        return torch.tensor([float(self.first is not None and k >= self.first) for k in range(len(frames))])
+
+
+class TracedExpert(ExpertPolicy):
+    """An expert with a steered policy's trace: phase 0, visual reward 1.0 from step ``first`` on."""
+
+    def __init__(self, env, first: int, **kw):
+        super().__init__(env, **kw)
+        self.first, self.trace, self._step = first, [{"step": -8, "phase": 0, "visual_reward": 1.0}], 0
+
+    def reset(self):
+        super().reset()
+        self._step = 0
+
+    def select_action(self, batch):
+        if self._step % 8 == 0:
+            self.trace.append(
+                {"step": self._step, "phase": 0, "visual_reward": float(self._step >= self.first)}
+            )
+        self._step += 1
+        return super().select_action(batch)
+
+
+def test_phase_switch_finds_where_the_first_phase_passes_and_what_was_in_hand():
+    from lerobot_vital.experiment.diagnostics import phase_switch_episode, summarise_phase_switch
+    from lerobot_vital.steering.phases import load_phase_plans
+
+    plans = load_phase_plans("configs/phase_plans/pipette.yaml")
+    verifiers = {
+        "always": FrameIndexVerifier(0),
+        "late": FrameIndexVerifier(12),
+        "never": FrameIndexVerifier(None),
+    }
+    env = VitalSimEnv("pipette", image_size=16)
+
+    def run(policy):
+        return phase_switch_episode(
+            env, policy, identity, identity, 1, "yellow", verifiers=verifiers, plans=plans
+        )
+
+    good = run(TracedExpert(env, first=96, seed=1))
+    empty = run(ExpertPolicy(env, seed=1, grip=-1.0))  # the same moves, the gripper never closing
+    env.close()
+    assert good["lifted_steps"] > 100 and good["first_cup"] == "yellow" and good["closest_to_goal_cup_cm"] < 5
+    assert empty["lifted_steps"] == 0 and empty["first_cup"] is None
+    for e in (good, empty):
+        always, late, never = (e["scores"][k] for k in ("always", "late", "never"))
+        assert always["pass_step"] == 0 and not always["lifted_at_pass"]  # nothing is lifted at the start
+        assert always["to_goal_cup_cm_at_pass"] > 10
+        assert late["pass_step"] == 96 and never["pass_step"] is None and never["lifted_at_pass"] is None
+    assert good["scores"]["late"]["lifted_at_pass"] and not empty["scores"]["late"]["lifted_at_pass"]
+    # the trace's records of an earlier episode (step -8) are not this episode's
+    assert good["scores"]["policy"]["pass_step"] == 96 and good["scores"]["policy"]["lifted_at_pass"]
+    assert "policy" not in empty["scores"]
+
+    verifier_scores = [{**e, "scores": {k: e["scores"][k] for k in verifiers}} for e in (good, empty)]
+    summary = summarise_phase_switch(verifier_scores, 5.5)
+    assert summary["lifted_pct"] == 50 and summary["reached_goal_cup_pct"] == 50
+    assert summary["always"]["passed_pct"] == 100 and summary["always"]["passed_not_lifted_pct"] == 100
+    assert summary["late"]["passed_pct"] == 100 and summary["late"]["passed_not_lifted_pct"] == 50
+    assert summary["never"]["passed_pct"] == 0 and summary["never"]["median_pass_step"] is None
+    with pytest.raises(ValueError, match="'wipe'"):
+        phase_switch_episode(
+            VitalSimEnv("wipe", image_size=16), StillPolicy(), identity, identity, 1, "orange", {}, plans
+        )
