@@ -3,6 +3,7 @@
 # vision-only ablations, the verifiers, all on the demonstrations alone; every method at 10 trials per goal.
 #   lerobot-vital-experiment --config_path=configs/experiment/pipette_bundle.yaml
 # The README's later pipette tables resume the same base run with --base_steps=10000 and --base_steps=16000.
+# Its visuo-tactile base (App. G): --stages='[base_vt]' --base_steps=10000, evaluated with --methods='[base_vt,vital_vt]'.
 # Base policy and models on the two cores at once (the second process needs no base policy):
 #   lerobot-vital-experiment --config_path=configs/experiment/pipette_bundle.yaml --stages='[demos,base]'
 #   lerobot-vital-experiment --config_path=configs/experiment/pipette_bundle.yaml --stages='[demos,world_model,ablations,verifiers,eval_models]'
