@@ -6,7 +6,7 @@ the dropper in hand. This runs each given LeRobot policy directory (a ``lerobot-
 ``vital_steered`` policy) and scripted experts for whole episodes from the same seeds, scores the real front
 frame of every steering step (every 8 steps) with each ``--visual_verifier``, and reports how often the first
 phase passes, how often it passes while the dropper is not even lifted, or with the tip away from the cup,
-and where. A steered policy's own rewards (the best candidate's imagined frame by default) are a further
+and where. A steered policy's own rewards (the best candidate's imagined frame in the visual modes) are a further
 scorer, ``policy``. ``--empty_handed`` adds each expert with its gripper never closing: it makes the same
 moves without the dropper, so every pass it gets is false.
 

@@ -605,8 +605,8 @@ def phase_switch_episode(
     1 cm above its start) and the tip's distance to the commanded cup. Each of ``verifiers`` (``{name:
     visual verifier}``) then scores every kept frame on its own under the first phase's visual text of
     ``plans`` (``{instruction: PhasePlan}``); a steered ``policy`` also reports its own per-step visual
-    reward (the best candidate's imagined score, or the real one with ``phase_switch_on=observed``) from its
-    trace. For each, the first step at or over ``threshold`` in the first phase and the state there.
+    reward from its trace (``visual_reward``: the best candidate's imagined score; the real frame's in the
+    tactile-only modes). For each, the first step at or over ``threshold`` in the first phase and the state there.
     """
     task = env.unwrapped.task_logic
     if task.name != "pipette":

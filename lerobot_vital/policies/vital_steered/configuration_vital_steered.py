@@ -50,7 +50,7 @@ class VitalSteeredConfig(PreTrainedConfig):
             simulated insertion task that grasped the peg in 0 of 20 trials, 4 in 8 (the base policy 12).
         phase_threshold: visual reward in [0, 1] that advances a phase whose plan gives no explicit rule.
         phase_switch_on: which visual reward a ``visual_threshold`` phase rule reads. ``imagined`` (the
-            paper's App. H) reads the best candidate's score on its imagined final frame; ``observed`` reads
+            paper's rule) reads the best candidate's score on its imagined final frame; ``observed`` reads
             the verifier's score on the current real frame, so a world model that imagines the goal reached
             cannot end a phase early. Tactile-only modes have no imagined scores and always read the real
             frame. The trace records both (``visual_reward``, and ``observed_visual_reward`` where the real
