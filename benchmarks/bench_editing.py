@@ -9,7 +9,8 @@ policy's own chunk. Variants share their re-noising noise, so differences are pa
 
 Per chunk: mean eraser-board force (wiping) or gel force (other tasks), the fraction of steps in the
 task's target contact state (wiping: firm), the change of the commanded goal's progress, whether the
-object is still held at the end, and how far the edit moved the executed actions (normalised units).
+object is still held at the end, and how far the edit moved the executed actions (normalised units; dgrip:
+the mean change of the gripper command, + closing harder). Also per tactile objective of the phase plan.
 
     python benchmarks/bench_editing.py --policy_path=checkpoints/vital_sim/wipe --episodes=6 \\
         --variants=anchor,4:0,4:10,2:10,8:10
@@ -35,7 +36,7 @@ from lerobot_vital.experiment.diagnostics import (
     write_results,
 )
 
-METRICS = ("force", "target_frac", "d_progress", "held", "dz", "dxy")
+METRICS = ("force", "target_frac", "d_progress", "held", "dz", "dxy", "dgrip")
 
 
 def parse_variant(text: str) -> tuple[int, float] | None:
@@ -50,9 +51,13 @@ def parse_variant(text: str) -> tuple[int, float] | None:
 
 
 def summarise(rows: list[dict], variants: list[str]) -> dict:
-    """Mean +- s.e. per variant and metric, and paired differences against the anchor."""
+    """Mean +- s.e. per variant and metric, and paired differences against the anchor: over all steering
+    steps, those that start in contact, and those under each tactile objective of the phase plan."""
     summary = {}
-    for subset, keep in (("all", lambda r: True), ("in_contact", lambda r: r["contact_at_start"])):
+    subsets = [("all", lambda r: True), ("in_contact", lambda r: r["contact_at_start"])]
+    for text in dict.fromkeys(r["tactile_text"] for r in rows):
+        subsets.append((f"tactile: {text}", lambda r, text=text: r["tactile_text"] == text))
+    for subset, keep in subsets:
         sel = [r for r in rows if keep(r)]
         summary[subset] = {"n": len(sel)}
         for name in variants:
@@ -68,11 +73,11 @@ def summarise(rows: list[dict], variants: list[str]) -> dict:
 
 def print_table(summary: dict, variants: list[str], task: str, target: str) -> None:
     print(f"\n{task}: real contact of one chunk per steering step (mean +- s.e.; paired diff vs anchor)")
-    for subset in ("all", "in_contact"):
+    for subset in summary:
         print(f"\n[{subset}: {summary[subset]['n']} steering steps]")
         print(
             f"{'variant':>8} | {'force N':>14} | {target + ' frac':>14} | {'d progress %':>14} | {'held':>5} | "
-            f"{'dz':>7} | {'|dxy|':>6} | {'force - anchor':>15} | {'d prog - anchor':>15}"
+            f"{'dz':>7} | {'|dxy|':>6} | {'dgrip':>7} | {'force - anchor':>15} | {'d prog - anchor':>15}"
         )
         for name in variants:
             s = summary[subset][name]
@@ -86,7 +91,7 @@ def print_table(summary: dict, variants: list[str], task: str, target: str) -> N
             print(
                 f"{name:>8} | {s['force']:6.2f} +- {s['force_se']:4.2f} | {s['target_frac']:6.2f} +- "
                 f"{s['target_frac_se']:4.2f} | {100 * s['d_progress']:6.2f} +- {100 * s['d_progress_se']:4.2f} | "
-                f"{s['held']:5.2f} | {s['dz']:+7.3f} | {s['dxy']:6.3f} | {fd:>15} | {pd:>15}"
+                f"{s['held']:5.2f} | {s['dz']:+7.3f} | {s['dxy']:6.3f} | {s['dgrip']:+7.3f} | {fd:>15} | {pd:>15}"
             )
 
 
@@ -123,6 +128,7 @@ def main() -> None:
                 "episode": e,
                 "step": len(prefix),
                 "contact_at_start": main_contact_force(env) > 1.0,
+                "tactile_text": last["phases"][0].tactile,
                 "variants": {},
             }
             for name, spec in parsed.items():
@@ -145,6 +151,7 @@ def main() -> None:
                 diff = (chunk - anchor_exec)[0]
                 measured["dz"] = float(diff[:, 2].mean())
                 measured["dxy"] = float(diff[:, :2].norm(dim=-1).mean())
+                measured["dgrip"] = float(diff[:, 6].mean())  # + closes the gripper harder
                 row["variants"][name] = measured
             rows.append(row)
 
