@@ -346,6 +346,11 @@ def run_policies(
     return results
 
 
+def _pct(n: int, of: int) -> float | None:
+    """``n`` as a percentage of ``of``, or None where ``of`` is 0."""
+    return 100.0 * n / of if of else None
+
+
 def _median(values) -> float | None:
     """Median of the values that are not None, or None if there are none."""
     values = [v for v in values if v is not None]
@@ -465,6 +470,10 @@ def summarise_alignment(episodes: list[dict]) -> dict:
     }
 
 
+#: the dropper is *lifted* while grasped with its bulb more than this (m) above where it started
+LIFT_HEIGHT = 0.01
+
+
 def hold_episode(env, policy, pre, post, seed: int, goal: str) -> dict:
     """Pipette: how long the lifted dropper stays in the gripper, and what the gripper was commanded when
     it fell.
@@ -504,7 +513,7 @@ def hold_episode(env, policy, pre, post, seed: int, goal: str) -> dict:
     grasped = [s[0] for s in series]
     bulb_z = np.array([s[1] for s in series])
     start_z = bulb_z[0]  # after the first step: the gripper starts above the dropper
-    lifted = [g and z > start_z + 0.01 for g, z in zip(grasped, bulb_z, strict=True)]
+    lifted = [g and z > start_z + LIFT_HEIGHT for g, z in zip(grasped, bulb_z, strict=True)]
     drops = []
     for k in range(1, len(series)):
         if lifted[k - 1] and not grasped[k] and bulb_z[k - 1] - bulb_z[min(k + 5, len(series) - 1)] > 0.02:
@@ -555,32 +564,29 @@ def summarise_hold(episodes: list[dict]) -> dict:
     drops = [d for e in episodes for d in e["drops"]]
     count = len(episodes)
 
-    def pct(n: int, of: int) -> float | None:
-        return 100.0 * n / of if of else None
-
     lifted = [e for e in episodes if e["lifted_steps"]]
     return {
         "episodes": count,
         "contact_command": contact,
         "release_command": release,
-        "grasped_pct": pct(sum(e["grasp_step"] is not None for e in episodes), count),
-        "lifted_pct": pct(len(lifted), count),
+        "grasped_pct": _pct(sum(e["grasp_step"] is not None for e in episodes), count),
+        "lifted_pct": _pct(len(lifted), count),
         "median_lifted_steps": _median(e["lifted_steps"] for e in lifted),
-        "dropped_pct": pct(sum(bool(e["drops"]) for e in episodes), count),
+        "dropped_pct": _pct(sum(bool(e["drops"]) for e in episodes), count),
         "drops": len(drops),
         "held_command_mean": float(held.mean()) if held.size else None,
         "held_command_std": float(held.std()) if held.size else None,
-        "held_below_contact_pct": pct(int((held < contact).sum()), held.size),
-        "held_above_release_pct": pct(int((held > release).sum()), held.size),
+        "held_below_contact_pct": _pct(int((held < contact).sum()), held.size),
+        "held_above_release_pct": _pct(int((held > release).sum()), held.size),
         "held_command_change_median": _median(changes.tolist()),
-        "held_command_jumps_pct": pct(int((changes > GRIP_JUMP).sum()), changes.size),
-        "drops_at_or_after_command_below_contact_pct": pct(
+        "held_command_jumps_pct": _pct(int((changes > GRIP_JUMP).sum()), changes.size),
+        "drops_at_or_after_command_below_contact_pct": _pct(
             sum(min(d["command"], d["previous_command"]) < contact for d in drops), len(drops)
         ),
         "median_drop_command": _median(d["command"] for d in drops),
-        "drops_within_5cm_of_red_cup_pct": pct(sum(d["to_red_cup_cm"] < 5 for d in drops), len(drops)),
-        "reached_a_cup_pct": pct(sum(e["first_cup"] is not None for e in episodes), count),
-        "visual_success_pct": pct(sum(e["visual_success"] for e in episodes), count),
+        "drops_within_5cm_of_red_cup_pct": _pct(sum(d["to_red_cup_cm"] < 5 for d in drops), len(drops)),
+        "reached_a_cup_pct": _pct(sum(e["first_cup"] is not None for e in episodes), count),
+        "visual_success_pct": _pct(sum(e["visual_success"] for e in episodes), count),
     }
 
 
@@ -622,7 +628,7 @@ def phase_switch_episode(
             start_z.append(bulb_z)
         states.append(
             {
-                "lifted": bool(task.grasped) and bulb_z > start_z[0] + 0.01,
+                "lifted": bool(task.grasped) and bulb_z > start_z[0] + LIFT_HEIGHT,
                 "to_goal_cup_cm": 100 * float(np.linalg.norm(task.tip()[:2] - task.cups[goal])),
             }
         )
@@ -678,17 +684,17 @@ def summarise_phase_switch(episodes: list[dict], reach_cm: float) -> dict:
     count = len(episodes)
     out = {
         "episodes": count,
-        "lifted_pct": 100.0 * sum(e["lifted_steps"] > 0 for e in episodes) / count,
-        "reached_goal_cup_pct": 100.0 * sum(e["first_cup"] == e["goal"] for e in episodes) / count,
+        "lifted_pct": _pct(sum(e["lifted_steps"] > 0 for e in episodes), count),
+        "reached_goal_cup_pct": _pct(sum(e["first_cup"] == e["goal"] for e in episodes), count),
     }
     for name in episodes[0]["scores"]:
         passes = [e["scores"][name] for e in episodes if e["scores"][name]["pass_step"] is not None]
         out[name] = {
-            "passed_pct": 100.0 * len(passes) / count,
-            "passed_not_lifted_pct": 100.0 * sum(not p["lifted_at_pass"] for p in passes) / count,
-            "passed_away_from_cup_pct": 100.0
-            * sum(p["to_goal_cup_cm_at_pass"] > reach_cm for p in passes)
-            / count,
+            "passed_pct": _pct(len(passes), count),
+            "passed_not_lifted_pct": _pct(sum(not p["lifted_at_pass"] for p in passes), count),
+            "passed_away_from_cup_pct": _pct(
+                sum(p["to_goal_cup_cm_at_pass"] > reach_cm for p in passes), count
+            ),
             "median_pass_step": _median(p["pass_step"] for p in passes),
             "median_to_goal_cup_cm_at_pass": _median(p["to_goal_cup_cm_at_pass"] for p in passes),
         }
