@@ -314,6 +314,8 @@ class VitalSteeredPolicy(PreTrainedPolicy):
         if on_real and vv is not None and raw is not None:
             frames = raw[self.config.verifier_camera]
             observed = [float(vv.score(frames[b : b + 1], p.visual)[0]) for b, p in enumerate(phases)]
+        if result.visual_scores is None:
+            best_visual = observed  # the reward these modes report is the real frame's
         switch_on = observed if on_real else best_visual
         if vv is not None and raw is not None and raw[self.config.verifier_camera].shape[0] == 1:
             vv.observe(raw[self.config.verifier_camera][0])
@@ -326,7 +328,7 @@ class VitalSteeredPolicy(PreTrainedPolicy):
                 "visual_text": phases[b].visual,
                 "tactile_text": phases[b].tactile,
                 "chosen": result.chosen[b],
-                "visual_reward": best_visual[b] if result.visual_scores is not None else observed[b],
+                "visual_reward": best_visual[b],
                 "observed_visual_reward": observed[b],
                 "visual_scores": None if result.visual_scores is None else result.visual_scores[b].tolist(),
                 "tactile_rewards": None
