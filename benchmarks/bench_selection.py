@@ -24,47 +24,19 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from lerobot_vital.envs.branching import execute, replay
 from lerobot_vital.experiment.diagnostics import (
     add_common_arguments,
     component_overrides,
     load_steered,
+    lookahead_outcome,
     mean_se,
     policy_image_size,
     run_steered_episode,
     spearman,
-    to_raw_actions,
     write_results,
 )
-from lerobot_vital.scripts.record_sim import observation_batch
 
 OUTCOMES = ("real_score", "progress", "held", "visual_ok")
-
-
-def candidate_outcome(policy, pre, post, env, seed, goal, prefix, chunk, text, gen) -> dict:
-    """Execute one candidate chunk, then one base-policy chunk on the real observations; real outcome."""
-    sampler, camera = policy.sampler, policy.config.verifier_camera
-    _, start = replay(env, seed, goal, prefix)
-    first = execute(env, to_raw_actions(post, chunk), start)
-    branch = first
-    if not first.ended:
-        obs = first.observations[-sampler.n_obs_steps :]
-        batches = [pre(observation_batch(o, env.task_description)) for o in obs]
-        history = {k: torch.stack([b[k] for b in batches], dim=1) for k in sampler.input_keys}
-        with torch.inference_mode():
-            cond = sampler.global_cond(history)
-            second = sampler.sample(cond, sampler.randn(1, gen, cond.device, cond.dtype))
-        branch = execute(env, to_raw_actions(post, sampler.executed(second)), first.infos[-1])
-    last_obs, info = branch.observations[-1], branch.infos[-1]
-    frame = observation_batch(last_obs, env.task_description)[camera]
-    with torch.inference_mode():
-        score = float(policy.visual_verifier.score(frame, text)[0])
-    return {
-        "real_score": score,
-        "progress": float(info["progress"]),
-        "held": float(branch.held[-1]),
-        "visual_ok": float(bool(info["visual_success"])),
-    }
 
 
 def summarise(rows: list[dict]) -> dict:
@@ -160,7 +132,7 @@ def main() -> None:
             for i in range(n):
                 chunk = sampler.executed(result.candidates[i : i + 1])
                 outcomes.append(
-                    candidate_outcome(policy, pre, post, branch_env, seed, goal, prefix, chunk, text, gen)
+                    lookahead_outcome(policy, pre, post, branch_env, seed, goal, prefix, chunk, text, gen)
                 )
             imagined = result.visual_scores[0].tolist()
             real = [o["real_score"] for o in outcomes]

@@ -10,6 +10,8 @@ whether they reach and grasp the object at all, ``bench_alignment.py`` measures 
 peg is when it comes down on a hole (insertion), ``bench_hold.py`` where and why the dropper falls out
 of the gripper (pipette), and ``bench_phase_switch.py`` where a phase plan's first visual objective is
 judged reached, on the real frames and on the steered policy's imagined ones (pipette).
+``bench_oracle.py`` runs whole episodes whose anchors the simulator picks instead of the world model
+(:class:`OracleSteerer`): how far visual selection could take the base policy with a perfect world model.
 """
 
 from __future__ import annotations
@@ -140,6 +142,166 @@ def run_steered_episode(
         obs, _, terminated, truncated, info = env.step(action)
         if terminated or truncated or (stop is not None and stop(len(prefix) - 1, info)):
             return prefix, info
+
+
+def lookahead_outcome(policy, pre, post, env, seed, goal, prefix, chunk, text, gen) -> dict:
+    """What one candidate really does over the lookahead, as the world model imagines it: rebuild the
+    state after ``prefix``, execute ``chunk`` (1, n, A normalised), then one chunk the base policy samples
+    (noise from ``gen``) on the real observations it led to. Returns the visual verifier's score of the real
+    final frame under ``text`` and the simulator's outcome (goal progress, object held, visual success, and
+    for wiping the erased share of what contact success needs)."""
+    from lerobot_vital.envs.branching import execute, replay
+    from lerobot_vital.scripts.record_sim import observation_batch
+
+    sampler, camera = policy.sampler, policy.config.verifier_camera
+    _, start = replay(env, seed, goal, prefix)
+    first = execute(env, to_raw_actions(post, chunk), start)
+    branch = first
+    if not first.ended:
+        obs = first.observations[-sampler.n_obs_steps :]
+        batches = [pre(observation_batch(o, env.task_description)) for o in obs]
+        history = {k: torch.stack([b[k] for b in batches], dim=1) for k in sampler.input_keys}
+        with torch.inference_mode():
+            cond = sampler.global_cond(history)
+            second = sampler.sample(cond, sampler.randn(1, gen, cond.device, cond.dtype))
+        branch = execute(env, to_raw_actions(post, sampler.executed(second)), first.infos[-1])
+    last_obs, info = branch.observations[-1], branch.infos[-1]
+    frame = observation_batch(last_obs, env.task_description)[camera]
+    with torch.inference_mode():
+        score = float(policy.visual_verifier.score(frame, text)[0])
+    return {
+        "real_score": score,
+        "progress": float(info["progress"]),
+        "held": float(branch.held[-1]),
+        "visual_ok": float(bool(info["visual_success"])),
+        "erased": float(info.get("erased", float("nan"))),
+    }
+
+
+#: how an oracle picks the anchor among a steering step's candidates (:class:`OracleSteerer`)
+ORACLE_SCORERS = ("imagined", "verifier", "progress")
+
+
+class RecordingEnv:
+    """An env that keeps the actions executed since its last reset (``prefix``), so that a steering step
+    can rebuild its state on another env by a seeded reset and a replay."""
+
+    def __init__(self, env) -> None:
+        self.env, self.prefix = env, []
+
+    def reset(self, **kwargs):
+        self.prefix = []
+        return self.env.reset(**kwargs)
+
+    def step(self, action):
+        self.prefix.append(np.asarray(action))
+        return self.env.step(action)
+
+    def __getattr__(self, name):
+        if name == "env":
+            raise AttributeError(name)
+        return getattr(self.env, name)
+
+
+class OracleSteerer:
+    """Stands in for a steered policy's visual-lookahead :class:`~lerobot_vital.steering.steerer.Steerer`:
+    the same candidates and imagined scores, the anchor picked by ``scorer``, then optionally ViTaL's edit.
+
+    ``scorer``: ``imagined`` keeps the steerer's own choice (with ``edit`` this is ViTaL); ``verifier``
+    picks the best visual-verifier score of the candidate's *real* final frame over the lookahead (a perfect
+    world model); ``progress`` the best real goal progress there, ties broken by that score (a perfect world
+    model and verifier). ``outcome(chunk, text)`` returns a candidate's real outcome
+    (:func:`lookahead_outcome`). One env at a time; ``records`` holds one entry per steering step.
+    """
+
+    def __init__(self, steerer, scorer: str, edit: bool, outcome: Callable[..., dict]) -> None:
+        if scorer not in ORACLE_SCORERS:
+            raise ValueError(f"scorer={scorer!r}: expected one of {ORACLE_SCORERS}")
+        if steerer.mode != "visual_lookahead":
+            raise ValueError(f"OracleSteerer wraps a visual_lookahead steerer, got mode={steerer.mode!r}")
+        self.steerer, self.scorer, self.edit, self.outcome = steerer, scorer, edit, outcome
+        self.records: list[dict] = []
+
+    def __getattr__(self, name):
+        if name == "steerer":
+            raise AttributeError(name)
+        return getattr(self.steerer, name)
+
+    def __call__(self, history, raw_observation, visual_texts, tactile_texts, generator=None, noise=None):
+        steerer = self.steerer
+        result = steerer(history, raw_observation, visual_texts, tactile_texts, generator, noise)
+        if len(result.chosen) != 1:
+            raise ValueError(f"OracleSteerer runs one env at a time, got a batch of {len(result.chosen)}")
+        record = {"imagined_choice": result.chosen[0]}
+        if self.scorer != "imagined":
+            n = result.candidates.shape[0]
+            outcomes = [self.outcome(result.candidates[i : i + 1], visual_texts[0]) for i in range(n)]
+            if self.scorer == "progress":
+                keys = [(o["progress"], o["real_score"]) for o in outcomes]
+            else:
+                keys = [(o["real_score"],) for o in outcomes]
+            best = max(range(n), key=keys.__getitem__)
+            result.chosen, result.anchor = [best], result.candidates[best : best + 1]
+            result.actions = steerer.sampler.executed(result.anchor)
+            record.update(choice=best, outcomes=outcomes)
+        if self.edit:
+            edited, rewards = steerer.edit(result.anchor, history, raw_observation, tactile_texts, generator)
+            executed = steerer.sampler.executed(edited)
+            result.edit_shift = (executed - result.actions).abs().mean(dim=1)
+            result.actions, result.edit_rewards = executed, rewards
+        self.records.append(record)
+        return result
+
+
+def oracle_episode(
+    env: RecordingEnv, branch_env, policy, pre, post, seed: int, goal: str, scorer: str, edit: bool
+) -> tuple[dict, list[dict]]:
+    """One episode of a visual-lookahead steered policy whose anchors an :class:`OracleSteerer` picks,
+    each candidate executed for real on ``branch_env``. Returns the episode's outcome and the per-step
+    records (step, the world model's choice, the oracle's, every candidate's real outcome)."""
+
+    def outcome(chunk, text):
+        gen = torch.Generator().manual_seed(seed * 1000 + len(env.prefix))
+        return lookahead_outcome(policy, pre, post, branch_env, seed, goal, env.prefix, chunk, text, gen)
+
+    steerer = policy.steerer
+    oracle = policy.steerer = OracleSteerer(steerer, scorer, edit, outcome)
+    steps: list[int] = []
+    try:
+        prefix, info = run_steered_episode(
+            env, policy, pre, post, seed, goal, on_steer=lambda prefix, _: steps.append(len(prefix))
+        )
+    finally:
+        policy.steerer = steerer
+    episode = {
+        "seed": seed,
+        "goal": goal,
+        "steps": len(prefix),
+        "progress": float(info["progress"]),
+        "erased": float(info.get("erased", float("nan"))),
+        **{k: bool(info[k]) for k in ("is_success", "visual_success", "contact_success")},
+    }
+    return episode, [{"step": s, **r} for s, r in zip(steps, oracle.records, strict=True)]
+
+
+def summarise_oracle(episodes: list[dict], records: list[dict]) -> dict:
+    """Success rates (% +- binomial s.e.), mean final progress, erased share and episode length; for an
+    oracle scorer also how often its anchor is the world model's, how far the candidates' real progress
+    spreads within a step, and how much more real progress its anchor makes than the world model's."""
+    out: dict = {"n": len(episodes)}
+    for key in ("is_success", "visual_success", "contact_success"):
+        out[key], out[key + "_se"] = (100 * v for v in mean_se(float(e[key]) for e in episodes))
+    for key in ("progress", "erased", "steps"):
+        out[key], out[key + "_se"] = mean_se(e[key] for e in episodes)
+    oracle = [r for r in records if "choice" in r]
+    if oracle:
+        progress = [[o["progress"] for o in r["outcomes"]] for r in oracle]
+        out["same_anchor"] = 100 * float(np.mean([r["choice"] == r["imagined_choice"] for r in oracle]))
+        out["real_progress_spread"] = float(np.mean([np.ptp(p) for p in progress]))
+        out["anchor_gain"], out["anchor_gain_se"] = mean_se(
+            p[r["choice"]] - p[r["imagined_choice"]] for p, r in zip(progress, oracle, strict=True)
+        )
+    return out
 
 
 def mean_se(values) -> tuple[float, float]:

@@ -242,3 +242,50 @@ def test_steered_episode_exposes_each_steering_step_and_its_edit(components, tmp
         VitalSimEnv("wipe", "orange", SIZE, episode_length=16), 7, "orange", prefix[:8], prefix[8:]
     )
     assert branch.infos[-1]["progress"] == info["progress"] and branch.ended
+
+
+def test_oracle_anchors_follow_the_simulator_and_the_imagined_one_is_vital(components, tmp_path):
+    from lerobot_vital.envs.vital_sim_env import VitalSimEnv
+    from lerobot_vital.experiment.bundle import write_bundle
+    from lerobot_vital.experiment.diagnostics import (
+        OracleSteerer,
+        RecordingEnv,
+        load_steered,
+        oracle_episode,
+        run_steered_episode,
+        summarise_oracle,
+    )
+
+    bundle = write_bundle(tmp_path / "bundle", num_candidates=3, **_parts(components))
+    env = RecordingEnv(VitalSimEnv("wipe", "orange", SIZE, episode_length=16))
+    branch_env = VitalSimEnv("wipe", "orange", SIZE, episode_length=16)
+    vital, pre, post = load_steered(str(bundle), "vital")
+    with pytest.raises(ValueError, match="visual_lookahead"):
+        OracleSteerer(vital.steerer, "progress", True, outcome=None)
+    vital_prefix, _ = run_steered_episode(env, vital, pre, post, 7, "orange")
+    assert len(env.prefix) == 16
+
+    # The world model's own anchor, then the tactile edit: exactly ViTaL's episode.
+    look, pre, post = load_steered(str(bundle), "visual_lookahead")
+    with pytest.raises(ValueError, match="scorer"):
+        OracleSteerer(look.steerer, "best", True, outcome=None)
+    episode, records = oracle_episode(env, branch_env, look, pre, post, 7, "orange", "imagined", True)
+    np.testing.assert_allclose(np.stack(env.prefix), np.stack(vital_prefix), atol=1e-6)
+    assert [r["step"] for r in records] == [0, 8] and "choice" not in records[0]
+
+    # The simulator's choice: the best real progress (ties by the real verifier score), executed as is.
+    for scorer in ("progress", "verifier"):
+        episode, records = oracle_episode(env, branch_env, look, pre, post, 7, "orange", scorer, False)
+        assert look.steerer.mode == "visual_lookahead" and not isinstance(look.steerer, OracleSteerer)
+        for r in records:
+            keys = [(o["progress"], o["real_score"]) for o in r["outcomes"]]
+            keys = keys if scorer == "progress" else [k[1:] for k in keys]
+            assert len(keys) == 3 and keys[r["choice"]] == max(keys)
+        # from step 8 the lookahead runs to the episode's end: the chosen candidate's real outcome there is
+        # the episode's own
+        last = records[1]["outcomes"][records[1]["choice"]]
+        assert (last["progress"], last["erased"]) == (episode["progress"], episode["erased"])
+        summary = summarise_oracle([episode], records)
+        assert summary["n"] == 1 and 0 <= summary["same_anchor"] <= 100
+        if scorer == "progress":  # never less real progress over the lookahead than the world model's pick
+            assert summary["anchor_gain"] >= 0
