@@ -17,15 +17,21 @@ sampled as usual; each variant then picks the anchor with one scorer
 for each candidate by a seeded reset and a replay of the executed prefix (the env is deterministic). The
 episodes run to their end; reported per variant: overall / visual / contact success, final progress, the
 erased share of what contact success needs (wiping), how often the oracle's anchor is the world model's
-choice, and how much more real progress over the lookahead it makes.
+choice, how much more real progress over the lookahead it makes, and how well the verifier's scores of
+the real frames rank the candidates by their real progress (wiping: also split at progress 0.3, the
+eraser held over the commanded marks).
 
     python benchmarks/bench_oracle.py --policy_path=checkpoints/vital_sim/wipe --episodes=20 \\
         --variants=imagined+edit,verifier+edit,progress+edit
+
+Runs over disjoint seed ranges (``--seed``, ``--episodes``) can go to separate processes; ``--from_json``
+merges their JSON files per variant, in seed order, and summarises them again without running anything.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from pathlib import Path
 
@@ -56,6 +62,88 @@ def parse_variant(text: str) -> tuple[str, bool]:
     return scorer, bool(edit)
 
 
+def stage_progress(task: str) -> float | None:
+    """The progress at which a task's object is held at its goal region (wiping only)."""
+    if task != "wipe":
+        return None
+    from lerobot_vital.envs.tasks import WipeTask
+
+    return WipeTask.HOLD_WEIGHT + WipeTask.REACH_WEIGHT
+
+
+def merge_runs(paths: list[str]) -> tuple[dict, dict]:
+    """Episodes and step records per variant from saved runs, in seed order; and the first run's header."""
+    runs = sorted((json.loads(Path(p).read_text()) for p in paths), key=lambda r: r["seeds"][0])
+    merged: dict[str, dict] = {}
+    for run in runs:
+        for variant, d in run["variants"].items():
+            entry = merged.setdefault(variant, {"episodes": [], "steps": []})
+            offset = len(entry["episodes"])
+            entry["episodes"] += d["episodes"]
+            entry["steps"] += [{**r, "episode": r["episode"] + offset} for r in d["steps"]]
+    return merged, runs[0]
+
+
+def print_tables(task: str, results: dict) -> None:
+    print(f"\n{task}: anchors picked by the world model or by the simulator")
+    header = ["variant", "episodes", "overall %", "visual %", "contact %", "final progress", "erased"]
+    header += ["same anchor %", "anchor's extra progress"]
+    rows = []
+    for variant, r in results.items():
+        s = r["summary"]
+        rates = [
+            f"{s[k]:.0f} ± {s[k + '_se']:.0f}" for k in ("is_success", "visual_success", "contact_success")
+        ]
+        rows.append(
+            [variant, s["n"], *rates, cell(s["progress"], ".3f"), cell(s["erased"], ".3f")]
+            + [cell(s.get("same_anchor"), ".0f"), cell(s.get("anchor_gain"), "+.3f")]
+        )
+    print_markdown_table(header, rows)
+    print("\nthe verifier on the real final frames: does it rank the candidates by their real progress?")
+    header = [
+        "variant, steps",
+        "n",
+        "candidates' progress spread",
+        "rank correlation",
+        "its pick's shortfall",
+    ]
+    rows = []
+    for variant, r in results.items():
+        s = r["summary"]
+        if "ranked_steps" not in s:
+            continue
+        for name, part in [("all", s), *s.get("stages", {}).items()]:
+            rows.append(
+                [
+                    f"{variant}, {name}",
+                    part["ranked_steps"],
+                    cell(part["progress_spread"], ".3f"),
+                    f"{part['rho_score_progress']:+.2f} ± {part['rho_score_progress_se']:.2f}",
+                    f"{part['verifier_pick_gap']:.3f} ± {part['verifier_pick_gap_se']:.3f}",
+                ]
+            )
+    print_markdown_table(header, rows)
+
+
+def from_json(args) -> None:
+    merged, head = merge_runs(args.from_json)
+    split = stage_progress(head["task"])
+    results = {
+        v: {**d, "summary": summarise_oracle(d["episodes"], d["steps"], split)} for v, d in merged.items()
+    }
+    print_tables(head["task"], results)
+    count = max(len(d["episodes"]) for d in merged.values())
+    head.update(
+        seeds=[head["seeds"][0], head["seeds"][0] + count - 1],
+        merged_from=args.from_json,
+        summary={v: r["summary"] for v, r in results.items()},
+        variants={v: {"episodes": r["episodes"], "steps": r["steps"]} for v, r in results.items()},
+    )
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(head, indent=2))
+    print(f"wrote {args.out}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -66,7 +154,12 @@ def main() -> None:
         default="imagined+edit,verifier+edit,progress+edit",
         help="comma-separated <scorer>[+edit], scorer one of " + ", ".join(ORACLE_SCORERS),
     )
+    parser.add_argument(
+        "--from_json", nargs="+", default=None, help="merge and summarise saved runs instead of running"
+    )
     args = parser.parse_args()
+    if args.from_json:
+        return from_json(args)
     variants = {v.strip(): parse_variant(v.strip()) for v in args.variants.split(",") if v.strip()}
     torch.set_num_threads(args.threads)
 
@@ -91,40 +184,9 @@ def main() -> None:
                 f"{episode['visual_success']}, progress {episode['progress']:.2f}, erased "
                 f"{episode['erased']:.2f}, {episode['steps']} steps, {time.perf_counter() - start_time:.0f} s"
             )
-        results[variant] = {
-            "summary": summarise_oracle(episodes, records),
-            "episodes": episodes,
-            "steps": records,
-        }
-
-    print(f"\n{args.task}: anchors picked by the world model or by the simulator ({args.episodes} episodes)")
-    header = [
-        "variant",
-        "overall %",
-        "visual %",
-        "contact %",
-        "final progress",
-        "erased",
-        "same anchor %",
-        "anchor's extra progress",
-    ]
-    rows = []
-    for variant, r in results.items():
-        s = r["summary"]
-        rows.append(
-            [variant]
-            + [
-                f"{s[k]:.0f} ± {s[k + '_se']:.0f}"
-                for k in ("is_success", "visual_success", "contact_success")
-            ]
-            + [
-                cell(s["progress"], ".3f"),
-                cell(s["erased"], ".3f"),
-                cell(s.get("same_anchor"), ".0f"),
-                cell(s.get("anchor_gain"), "+.3f"),
-            ]
-        )
-    print_markdown_table(header, rows)
+        summary = summarise_oracle(episodes, records, stage_progress(args.task))
+        results[variant] = {"summary": summary, "episodes": episodes, "steps": records}
+    print_tables(args.task, results)
     write_results(
         args,
         time.perf_counter() - start_time,

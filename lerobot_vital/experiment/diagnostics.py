@@ -284,10 +284,12 @@ def oracle_episode(
     return episode, [{"step": s, **r} for s, r in zip(steps, oracle.records, strict=True)]
 
 
-def summarise_oracle(episodes: list[dict], records: list[dict]) -> dict:
+def summarise_oracle(episodes: list[dict], records: list[dict], stage_progress: float | None = None) -> dict:
     """Success rates (% +- binomial s.e.), mean final progress, erased share and episode length; for an
-    oracle scorer also how often its anchor is the world model's, how far the candidates' real progress
-    spreads within a step, and how much more real progress its anchor makes than the world model's."""
+    oracle scorer also how often its anchor is the world model's and how much more real progress over the
+    lookahead it makes, and how well the verifier's scores of the real final frames rank the candidates by
+    their real progress (:func:`candidate_ranking`), over all steps and, given ``stage_progress``, split by
+    whether the candidates' median real progress reaches it (wiping: 0.3, eraser held over the marks)."""
     out: dict = {"n": len(episodes)}
     for key in ("is_success", "visual_success", "contact_success"):
         out[key], out[key + "_se"] = (100 * v for v in mean_se(float(e[key]) for e in episodes))
@@ -297,10 +299,33 @@ def summarise_oracle(episodes: list[dict], records: list[dict]) -> dict:
     if oracle:
         progress = [[o["progress"] for o in r["outcomes"]] for r in oracle]
         out["same_anchor"] = 100 * float(np.mean([r["choice"] == r["imagined_choice"] for r in oracle]))
-        out["real_progress_spread"] = float(np.mean([np.ptp(p) for p in progress]))
         out["anchor_gain"], out["anchor_gain_se"] = mean_se(
             p[r["choice"]] - p[r["imagined_choice"]] for p, r in zip(progress, oracle, strict=True)
         )
+        out.update(candidate_ranking(oracle))
+        if stage_progress is not None:
+            reached = [float(np.median(p)) >= stage_progress for p in progress]
+            out["stages"] = {
+                name: candidate_ranking([r for r, x in zip(oracle, reached, strict=True) if x == want])
+                for name, want in ((f"below {stage_progress:g}", False), (f"from {stage_progress:g}", True))
+            }
+    return out
+
+
+def candidate_ranking(records: list[dict]) -> dict:
+    """Over steering steps whose candidates were all executed (``outcomes``): how far their real progress
+    spreads, the rank correlation of the verifier's real-frame scores with it, and how much less real
+    progress the best-scored real frame makes than the best candidate."""
+    progress = [[o["progress"] for o in r["outcomes"]] for r in records]
+    scores = [[o["real_score"] for o in r["outcomes"]] for r in records]
+    out = {"ranked_steps": len(records)}
+    out["progress_spread"], _ = mean_se(np.ptp(p) for p in progress)
+    out["rho_score_progress"], out["rho_score_progress_se"] = mean_se(
+        spearman(s, p) for s, p in zip(scores, progress, strict=True)
+    )
+    out["verifier_pick_gap"], out["verifier_pick_gap_se"] = mean_se(
+        max(p) - p[int(np.argmax(s))] for s, p in zip(scores, progress, strict=True)
+    )
     return out
 
 

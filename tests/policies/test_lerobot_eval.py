@@ -285,7 +285,17 @@ def test_oracle_anchors_follow_the_simulator_and_the_imagined_one_is_vital(compo
         # the episode's own
         last = records[1]["outcomes"][records[1]["choice"]]
         assert (last["progress"], last["erased"]) == (episode["progress"], episode["erased"])
-        summary = summarise_oracle([episode], records)
-        assert summary["n"] == 1 and 0 <= summary["same_anchor"] <= 100
+        summary = summarise_oracle([episode], records, stage_progress=0.3)
+        assert summary["n"] == 1 and 0 <= summary["same_anchor"] <= 100 and summary["steps"] == 16
+        assert (
+            sum(part["ranked_steps"] for part in summary["stages"].values()) == summary["ranked_steps"] == 2
+        )
+        assert summary["verifier_pick_gap"] >= 0
+        if scorer == "verifier":  # its anchors are the verifier's picks: their shortfall is theirs
+            shortfall = [
+                max(o["progress"] for o in r["outcomes"]) - r["outcomes"][r["choice"]]["progress"]
+                for r in records
+            ]
+            assert summary["verifier_pick_gap"] == pytest.approx(np.mean(shortfall))
         if scorer == "progress":  # never less real progress over the lookahead than the world model's pick
             assert summary["anchor_gain"] >= 0
