@@ -16,6 +16,10 @@ find_python() {
 if [ ! -x .venv/bin/python ]; then
   "$(find_python)" -m venv .venv
 fi
-.venv/bin/python -m pip install -q --no-cache-dir --upgrade pip
-.venv/bin/python -m pip install -q --no-cache-dir -e ".[test]"
+# pip unpacks and builds on the project's disk (several GB for torch's CUDA wheels), not in a small /tmp
+pip_tmp="$PWD/.venv/pip-tmp"
+mkdir -p "$pip_tmp"
+TMPDIR="$pip_tmp" .venv/bin/python -m pip install -q --no-cache-dir --upgrade pip
+TMPDIR="$pip_tmp" .venv/bin/python -m pip install -q --no-cache-dir -e ".[test]"
+rm -rf "$pip_tmp"
 export MUJOCO_GL="${MUJOCO_GL:-egl}" HF_HUB_OFFLINE="${HF_HUB_OFFLINE:-1}"
