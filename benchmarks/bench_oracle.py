@@ -48,6 +48,7 @@ from lerobot_vital.experiment.diagnostics import (
     policy_image_size,
     print_markdown_table,
     summarise_oracle,
+    write_json,
     write_results,
 )
 
@@ -139,9 +140,7 @@ def from_json(args) -> None:
         summary={v: r["summary"] for v, r in results.items()},
         variants={v: {"episodes": r["episodes"], "steps": r["steps"]} for v, r in results.items()},
     )
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(head, indent=2))
-    print(f"wrote {args.out}")
+    write_json(args.out, head)
 
 
 def main() -> None:

@@ -17,7 +17,6 @@ judged reached, on the real frames and on the steered policy's imagined ones (pi
 from __future__ import annotations
 
 import itertools
-import json
 import math
 import platform
 import statistics
@@ -222,11 +221,6 @@ class OracleSteerer:
         self.steerer, self.scorer, self.edit, self.outcome = steerer, scorer, edit, outcome
         self.records: list[dict] = []
 
-    def __getattr__(self, name):
-        if name == "steerer":
-            raise AttributeError(name)
-        return getattr(self.steerer, name)
-
     def __call__(self, history, raw_observation, visual_texts, tactile_texts, generator=None, noise=None):
         steerer = self.steerer
         result = steerer(history, raw_observation, visual_texts, tactile_texts, generator, noise)
@@ -246,9 +240,7 @@ class OracleSteerer:
             record.update(choice=best, outcomes=outcomes)
         if self.edit:
             edited, rewards = steerer.edit(result.anchor, history, raw_observation, tactile_texts, generator)
-            executed = steerer.sampler.executed(edited)
-            result.edit_shift = (executed - result.actions).abs().mean(dim=1)
-            result.actions, result.edit_rewards = executed, rewards
+            result.apply_edit(steerer.sampler.executed(edited), rewards)
         self.records.append(record)
         return result
 
@@ -378,7 +370,7 @@ def write_results(args, seconds: float, episodes: list, summary: dict, steps: li
         "summary": summary,
         "steps": steps,
     }
-    return _write_json(args.out, results)
+    return write_json(args.out, results)
 
 
 def write_policy_results(args, count: int, seconds: float, policies: dict, **fields) -> dict:
@@ -393,7 +385,7 @@ def write_policy_results(args, count: int, seconds: float, policies: dict, **fie
         "seconds": seconds,
         "policies": policies,
     }
-    return _write_json(args.out, results)
+    return write_json(args.out, results)
 
 
 def cell(value, spec: str = ".1f") -> str:
@@ -409,9 +401,13 @@ def print_markdown_table(header: list[str], rows: list[list]) -> None:
         print("| " + " | ".join(str(c) for c in row) + " |")
 
 
-def _write_json(out: str, results: dict) -> dict:
+def write_json(out: str, results: dict) -> dict:
+    """Write ``results`` as JSON to ``out`` (creating its folder; renamed into place, so a file rewritten
+    from itself is never left half-written) and say where; returns them."""
+    from lerobot_vital.world_model.cache import write_json_atomic
+
     Path(out).parent.mkdir(parents=True, exist_ok=True)
-    Path(out).write_text(json.dumps(results, indent=2))
+    write_json_atomic(Path(out), results)
     print(f"wrote {out}")
     return results
 

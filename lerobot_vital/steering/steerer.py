@@ -51,6 +51,12 @@ class SteeringResult:
     edit_shift: Tensor | None = None  # (B, A)
     timing_ms: dict[str, float] = field(default_factory=dict)
 
+    def apply_edit(self, executed: Tensor, rewards: list[float]) -> None:
+        """Execute ``executed`` (B, n_action_steps, A), the edited anchor, instead of the anchor's actions:
+        records the edit's rewards and its strength (``edit_shift``) against the actions it replaces."""
+        self.edit_shift = (executed - self.actions).abs().mean(dim=1)
+        self.actions, self.edit_rewards = executed, rewards
+
     def best_visual(self) -> list[float | None]:
         if self.visual_scores is None:
             return [None] * len(self.chosen)
@@ -269,9 +275,7 @@ class Steerer:
             with timer.stage("tactile_verification"):
                 edited, rewards = self._edit(anchor, global_cond, latents, tactile_texts, generator)
             edited = torch.where(informative[:, None, None], edited, anchor)
-            executed = sel(edited)  # result.actions still holds the anchor's executed actions
-            result.edit_shift = (executed - result.actions).abs().mean(dim=1)
-            result.actions, result.edit_rewards = executed, rewards
+            result.apply_edit(sel(edited), rewards)
         return result
 
     def _edit(
