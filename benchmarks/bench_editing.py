@@ -109,7 +109,7 @@ def main() -> None:
     from lerobot_vital.envs.tasks import GOALS
     from lerobot_vital.envs.vital_sim_env import VitalSimEnv
 
-    overrides = component_overrides(args.world_model, args.visual_verifier, args.tactile_verifier)
+    overrides = component_overrides(args)
     policy, pre, post = load_steered(args.policy_path, "vital", **overrides)
     size = policy_image_size(policy)
     env, branch_env = VitalSimEnv(args.task, "random", size), VitalSimEnv(args.task, "random", size)

@@ -24,6 +24,11 @@ eraser held over the commanded marks).
     python benchmarks/bench_oracle.py --policy_path=checkpoints/vital_sim/wipe --episodes=20 \\
         --variants=imagined+edit,verifier+edit,progress+edit
 
+``--save_candidates=PREFIX`` also keeps, for each variant that executes the candidates, every steering
+step's candidates (their real final frames of every camera and their real progress) in
+``PREFIX.<variant>.npz`` (:mod:`lerobot_vital.verifiers.candidates`): ``bench_verifier_ranking.py`` scores
+any visual verifier on them, and the progress model can train on them.
+
 Runs over disjoint seed ranges (``--seed``, ``--episodes``) can go to separate processes; ``--from_json``
 merges their JSON files per variant, in seed order, and summarises them again without running anything.
 """
@@ -47,10 +52,12 @@ from lerobot_vital.experiment.diagnostics import (
     oracle_episode,
     policy_image_size,
     print_markdown_table,
+    stage_progress,
     summarise_oracle,
     write_json,
     write_results,
 )
+from lerobot_vital.verifiers.candidates import CandidateSetWriter
 
 
 def parse_variant(text: str) -> tuple[str, bool]:
@@ -61,15 +68,6 @@ def parse_variant(text: str) -> tuple[str, bool]:
             f"--variants entry {text!r}: expected <scorer>[+edit], scorer one of {ORACLE_SCORERS}"
         )
     return scorer, bool(edit)
-
-
-def stage_progress(task: str) -> float | None:
-    """The progress at which a task's object is held at its goal region (wiping only)."""
-    if task != "wipe":
-        return None
-    from lerobot_vital.envs.tasks import WipeTask
-
-    return WipeTask.HOLD_WEIGHT + WipeTask.REACH_WEIGHT
 
 
 def merge_runs(paths: list[str]) -> tuple[dict, dict]:
@@ -154,6 +152,12 @@ def main() -> None:
         help="comma-separated <scorer>[+edit], scorer one of " + ", ".join(ORACLE_SCORERS),
     )
     parser.add_argument(
+        "--save_candidates",
+        default=None,
+        metavar="PREFIX",
+        help="keep the executed candidates of each oracle variant in PREFIX.<variant>.npz",
+    )
+    parser.add_argument(
         "--from_json", nargs="+", default=None, help="merge and summarise saved runs instead of running"
     )
     args = parser.parse_args()
@@ -165,7 +169,7 @@ def main() -> None:
     from lerobot_vital.envs.tasks import GOALS
     from lerobot_vital.envs.vital_sim_env import VitalSimEnv
 
-    overrides = component_overrides(args.world_model, args.visual_verifier, args.tactile_verifier)
+    overrides = component_overrides(args)
     policy, pre, post = load_steered(args.policy_path, "visual_lookahead", **overrides)
     size = policy_image_size(policy)
     env = RecordingEnv(VitalSimEnv(args.task, "random", size))
@@ -173,9 +177,12 @@ def main() -> None:
     results, start_time = {}, time.perf_counter()
     for variant, (scorer, edit) in variants.items():
         episodes, records = [], []
+        writer = CandidateSetWriter() if args.save_candidates and scorer != "imagined" else None
         for e in range(args.episodes):
             seed, goal = args.seed + e, GOALS[args.task][e % 2]
-            episode, steps = oracle_episode(env, branch_env, policy, pre, post, seed, goal, scorer, edit)
+            episode, steps = oracle_episode(
+                env, branch_env, policy, pre, post, seed, goal, scorer, edit, candidate_sets=writer
+            )
             episodes.append(episode)
             records += [{"episode": e, **r} for r in steps]
             print(
@@ -183,6 +190,9 @@ def main() -> None:
                 f"{episode['visual_success']}, progress {episode['progress']:.2f}, erased "
                 f"{episode['erased']:.2f}, {episode['steps']} steps, {time.perf_counter() - start_time:.0f} s"
             )
+        if writer is not None:
+            path = writer.build().save(f"{args.save_candidates}.{variant}.npz")
+            print(f"wrote {len(writer)} candidate sets to {path}")
         summary = summarise_oracle(episodes, records, stage_progress(args.task))
         results[variant] = {"summary": summary, "episodes": episodes, "steps": records}
     print_tables(args.task, results)

@@ -107,7 +107,7 @@ def main() -> None:
     from lerobot_vital.envs.tasks import GOALS
     from lerobot_vital.envs.vital_sim_env import VitalSimEnv
 
-    overrides = component_overrides(args.world_model, args.visual_verifier, args.tactile_verifier)
+    overrides = component_overrides(args)
     policy, pre, post = load_steered(args.policy_path, args.mode, **overrides)
     if args.mode not in ("visual_lookahead", "naive_fusion", "vital"):
         raise ValueError(f"--mode={args.mode!r}: needs a mode with visual selection")

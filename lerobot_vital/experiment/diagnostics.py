@@ -26,6 +26,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from lerobot_vital.verifiers.candidates import CandidateSetWriter, frame_uint8
+
 #: on_steer(prefix (executed raw actions so far), last_steering dict of the policy)
 SteerCallback = Callable[[list[np.ndarray], dict], None]
 
@@ -143,12 +145,13 @@ def run_steered_episode(
             return prefix, info
 
 
-def lookahead_outcome(policy, pre, post, env, seed, goal, prefix, chunk, text, gen) -> dict:
+def lookahead_outcome(policy, pre, post, env, seed, goal, prefix, chunk, text, gen, cameras=()) -> dict:
     """What one candidate really does over the lookahead, as the world model imagines it: rebuild the
     state after ``prefix``, execute ``chunk`` (1, n, A normalised), then one chunk the base policy samples
     (noise from ``gen``) on the real observations it led to. Returns the visual verifier's score of the real
     final frame under ``text`` and the simulator's outcome (goal progress, object held, visual success, and
-    for wiping the erased share of what contact success needs)."""
+    for wiping the erased share of what contact success needs); with ``cameras``, also ``frames``: each
+    camera's real final frame, (3, H, W) uint8."""
     from lerobot_vital.envs.branching import execute, replay
     from lerobot_vital.scripts.record_sim import observation_batch
 
@@ -165,16 +168,19 @@ def lookahead_outcome(policy, pre, post, env, seed, goal, prefix, chunk, text, g
             second = sampler.sample(cond, sampler.randn(1, gen, cond.device, cond.dtype))
         branch = execute(env, to_raw_actions(post, sampler.executed(second)), first.infos[-1])
     last_obs, info = branch.observations[-1], branch.infos[-1]
-    frame = observation_batch(last_obs, env.task_description)[camera]
+    batch = observation_batch(last_obs, env.task_description)
     with torch.inference_mode():
-        score = float(policy.visual_verifier.score(frame, text)[0])
-    return {
+        score = float(policy.visual_verifier.score(batch[camera], text)[0])
+    out = {
         "real_score": score,
         "progress": float(info["progress"]),
         "held": float(branch.held[-1]),
         "visual_ok": float(bool(info["visual_success"])),
         "erased": float(info.get("erased", float("nan"))),
     }
+    if cameras:
+        out["frames"] = {k: frame_uint8(batch[k]) for k in cameras}
+    return out
 
 
 #: how an oracle picks the anchor among a steering step's candidates (:class:`OracleSteerer`)
@@ -210,7 +216,9 @@ class OracleSteerer:
     picks the best visual-verifier score of the candidate's *real* final frame over the lookahead (a perfect
     world model); ``progress`` the best real goal progress there, ties broken by that score (a perfect world
     model and verifier). ``outcome(chunk, text)`` returns a candidate's real outcome
-    (:func:`lookahead_outcome`). One env at a time; ``records`` holds one entry per steering step.
+    (:func:`lookahead_outcome`). One env at a time; ``records`` holds one entry per steering step, and
+    ``frames`` one per oracle step where the outcomes carry frames: (visual objective, camera -> (N, 3, H,
+    W) uint8).
     """
 
     def __init__(self, steerer, scorer: str, edit: bool, outcome: Callable[..., dict]) -> None:
@@ -220,6 +228,7 @@ class OracleSteerer:
             raise ValueError(f"OracleSteerer wraps a visual_lookahead steerer, got mode={steerer.mode!r}")
         self.steerer, self.scorer, self.edit, self.outcome = steerer, scorer, edit, outcome
         self.records: list[dict] = []
+        self.frames: list[tuple[str, dict[str, np.ndarray]]] = []
 
     def __call__(self, history, raw_observation, visual_texts, tactile_texts, generator=None, noise=None):
         steerer = self.steerer
@@ -230,6 +239,10 @@ class OracleSteerer:
         if self.scorer != "imagined":
             n = result.candidates.shape[0]
             outcomes = [self.outcome(result.candidates[i : i + 1], visual_texts[0]) for i in range(n)]
+            frames = [o.pop("frames") for o in outcomes if "frames" in o]
+            if frames:
+                stacked = {k: np.stack([f[k] for f in frames]) for k in frames[0]}
+                self.frames.append((visual_texts[0], stacked))
             if self.scorer == "progress":
                 keys = [(o["progress"], o["real_score"]) for o in outcomes]
             else:
@@ -246,15 +259,29 @@ class OracleSteerer:
 
 
 def oracle_episode(
-    env: RecordingEnv, branch_env, policy, pre, post, seed: int, goal: str, scorer: str, edit: bool
+    env: RecordingEnv,
+    branch_env,
+    policy,
+    pre,
+    post,
+    seed: int,
+    goal: str,
+    scorer: str,
+    edit: bool,
+    candidate_sets: CandidateSetWriter | None = None,
 ) -> tuple[dict, list[dict]]:
     """One episode of a visual-lookahead steered policy whose anchors an :class:`OracleSteerer` picks,
     each candidate executed for real on ``branch_env``. Returns the episode's outcome and the per-step
-    records (step, the world model's choice, the oracle's, every candidate's real outcome)."""
+    records (step, the world model's choice, the oracle's, every candidate's real outcome). With
+    ``candidate_sets`` (and a scorer that executes the candidates), every step's candidates - their real
+    final frames of the base policy's cameras and their real progress - are added to it."""
+    cameras = tuple(policy.sampler.image_keys) if candidate_sets is not None else ()
 
     def outcome(chunk, text):
         gen = torch.Generator().manual_seed(seed * 1000 + len(env.prefix))
-        return lookahead_outcome(policy, pre, post, branch_env, seed, goal, env.prefix, chunk, text, gen)
+        return lookahead_outcome(
+            policy, pre, post, branch_env, seed, goal, env.prefix, chunk, text, gen, cameras
+        )
 
     steerer = policy.steerer
     oracle = policy.steerer = OracleSteerer(steerer, scorer, edit, outcome)
@@ -265,6 +292,11 @@ def oracle_episode(
         )
     finally:
         policy.steerer = steerer
+    if candidate_sets is not None:
+        oracle_steps = [(s, r) for s, r in zip(steps, oracle.records, strict=True) if "outcomes" in r]
+        for (step, record), (text, frames) in zip(oracle_steps, oracle.frames, strict=True):
+            progress = [o["progress"] for o in record["outcomes"]]
+            candidate_sets.add(frames, progress, text, seed, step)
     episode = {
         "seed": seed,
         "goal": goal,
@@ -294,20 +326,38 @@ def summarise_oracle(episodes: list[dict], records: list[dict], stage_progress: 
         out["anchor_gain"], out["anchor_gain_se"] = mean_se(
             p[r["choice"]] - p[r["imagined_choice"]] for p, r in zip(progress, oracle, strict=True)
         )
-        out.update(candidate_ranking(oracle))
-        if stage_progress is not None:
-            reached = [float(np.median(p)) >= stage_progress for p in progress]
-            out["stages"] = {
-                name: candidate_ranking([r for r, x in zip(oracle, reached, strict=True) if x == want])
-                for name, want in ((f"below {stage_progress:g}", False), (f"from {stage_progress:g}", True))
-            }
+        out.update(staged_ranking(oracle, stage_progress))
     return out
+
+
+def staged_ranking(records: list[dict], stage_progress: float | None = None) -> dict:
+    """:func:`candidate_ranking` over all the steps and, given ``stage_progress``, under ``stages`` split by
+    whether the candidates' median real progress reaches it."""
+    out = candidate_ranking(records)
+    if stage_progress is not None:
+        reached = [
+            float(np.median([o["progress"] for o in r["outcomes"]])) >= stage_progress for r in records
+        ]
+        out["stages"] = {
+            name: candidate_ranking([r for r, x in zip(records, reached, strict=True) if x == want])
+            for name, want in ((f"below {stage_progress:g}", False), (f"from {stage_progress:g}", True))
+        }
+    return out
+
+
+def stage_progress(task: str) -> float | None:
+    """The progress at which a task's object is held at its goal region (wiping only)."""
+    if task != "wipe":
+        return None
+    from lerobot_vital.envs.tasks import WipeTask
+
+    return WipeTask.HOLD_WEIGHT + WipeTask.REACH_WEIGHT
 
 
 def candidate_ranking(records: list[dict]) -> dict:
     """Over steering steps whose candidates were all executed (``outcomes``): how far their real progress
     spreads, the rank correlation of the verifier's real-frame scores with it, and how much less real
-    progress the best-scored real frame makes than the best candidate."""
+    progress the best-scored real frame makes than the best candidate (``random_pick_gap``: a random pick's)."""
     progress = [[o["progress"] for o in r["outcomes"]] for r in records]
     scores = [[o["real_score"] for o in r["outcomes"]] for r in records]
     out = {"ranked_steps": len(records)}
@@ -318,6 +368,7 @@ def candidate_ranking(records: list[dict]) -> dict:
     out["verifier_pick_gap"], out["verifier_pick_gap_se"] = mean_se(
         max(p) - p[int(np.argmax(s))] for s, p in zip(scores, progress, strict=True)
     )
+    out["random_pick_gap"], _ = mean_se(max(p) - float(np.mean(p)) for p in progress)
     return out
 
 
@@ -341,16 +392,18 @@ def spearman(a, b) -> float:
     return float(spearmanr(a, b).statistic)
 
 
-def component_overrides(
-    world_model: str | None = None, visual_verifier: str | None = None, tactile_verifier: str | None = None
-) -> dict[str, str]:
-    """Policy-config overrides that swap a steered policy's world model or verifiers (absolute paths)."""
+def component_overrides(args) -> dict[str, str]:
+    """Policy-config overrides from a benchmark's ``--world_model``, ``--visual_verifier`` and
+    ``--tactile_verifier`` (absolute paths) and ``--verifier_camera`` (the camera the visual verifier scores)."""
     given = {
-        "world_model_path": world_model,
-        "visual_verifier_path": visual_verifier,
-        "tactile_verifier_path": tactile_verifier,
+        "world_model_path": args.world_model,
+        "visual_verifier_path": args.visual_verifier,
+        "tactile_verifier_path": args.tactile_verifier,
     }
-    return {k: str(Path(v).resolve()) for k, v in given.items() if v}
+    overrides = {k: str(Path(v).resolve()) for k, v in given.items() if v}
+    if args.verifier_camera:
+        overrides["verifier_camera"] = args.verifier_camera
+    return overrides
 
 
 def write_results(args, seconds: float, episodes: list, summary: dict, steps: list, **fields) -> dict:
@@ -362,6 +415,7 @@ def write_results(args, seconds: float, episodes: list, summary: dict, steps: li
         "world_model": args.world_model,
         "visual_verifier": args.visual_verifier,
         "tactile_verifier": args.tactile_verifier,
+        "verifier_camera": args.verifier_camera,
         "task": args.task,
         "seeds": [args.seed, args.seed + args.episodes - 1],
         "seconds": seconds,
@@ -420,6 +474,9 @@ def add_common_arguments(parser, default_out: str, episodes: int) -> None:
     parser.add_argument("--world_model", default=None, help="override the policy's world model")
     parser.add_argument("--visual_verifier", default=None, help="override the policy's visual verifier")
     parser.add_argument("--tactile_verifier", default=None, help="override the policy's tactile verifier")
+    parser.add_argument(
+        "--verifier_camera", default=None, help="override the camera the visual verifier scores"
+    )
     parser.add_argument("--task", default="wipe")
     parser.add_argument("--episodes", type=int, default=episodes, help="episodes, goals alternating")
     parser.add_argument(

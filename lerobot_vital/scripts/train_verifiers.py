@@ -20,6 +20,7 @@ from tqdm import tqdm
 
 from lerobot_vital.scripts._cli import run_cli
 from lerobot_vital.steering.interfaces import LatentWorldModel
+from lerobot_vital.verifiers.candidates import CandidateSets
 from lerobot_vital.verifiers.data import (
     Episode,
     encode_episode,
@@ -64,6 +65,14 @@ class ProgressTrainArgs:
     train_on_predictions: bool = True
     #: blur / noise / jitter / shift augmentations.
     augment: bool = True
+    #: candidate-set files (``bench_oracle.py --save_candidates``: a steering step's candidates executed for
+    #: real, labelled by their real progress) to also train on with a pairwise ranking loss; they must hold
+    #: the ``image_key`` camera. Use sets recorded on other env seeds than the evaluation's.
+    candidates: list[str] = field(default_factory=list)
+    #: weight of the ranking loss, candidate sets per step, and the progress difference a pair must have.
+    ranking_weight: float = 1.0
+    ranking_sets: int = 8
+    ranking_margin: float = 0.01
 
 
 @dataclass
@@ -262,6 +271,10 @@ def run(cfg: TrainVerifiersConfig, world_model: LatentWorldModel | None = None) 
             info[name] = entry
     train_visual = cfg.progress.enabled and kept["visual"] is None
     train_tactile = cfg.tactile.enabled and kept["tactile"] is None
+    candidates = None
+    if train_visual and cfg.progress.candidates:  # read (and checked) before the slow parts
+        candidates = CandidateSets.load(cfg.progress.candidates)
+        candidates.camera_frames(cfg.image_key, f"--progress.candidates {cfg.progress.candidates}")
     # One world-model pass gives the visual verifier its decoded frames and the tactile head its predicted
     # latents (when both predict every frame).
     visual_pred = train_visual and cfg.progress.train_on_predictions and world_model is not None
@@ -297,13 +310,26 @@ def run(cfg: TrainVerifiersConfig, world_model: LatentWorldModel | None = None) 
         encoder = SentenceTextEncoder(text_path)
         config.text_dim = encoder.dim
         model = VitalProgressRewardModel(config, text_encoder=encoder).to(cfg.device)
-        losses = train_progress_model(model, samples, p.steps, p.batch_size, p.learning_rate, cfg.seed)
+        losses = train_progress_model(
+            model,
+            samples,
+            p.steps,
+            p.batch_size,
+            p.learning_rate,
+            cfg.seed,
+            candidates=candidates,
+            ranking_weight=p.ranking_weight,
+            ranking_sets=p.ranking_sets,
+            ranking_margin=p.ranking_margin,
+        )
         model.save_pretrained(out / "visual")
         info["visual"] = {
             "samples": len(samples),
             "texts": samples.texts,
             "final_loss": sum(losses[-50:]) / len(losses[-50:]),
         }
+        if candidates is not None:
+            info["visual"]["candidates"] = {"files": list(p.candidates), "sets": len(candidates)}
         _write_info(out, info)
         if cfg.visual_repo_id:
             model.push_to_hub(cfg.visual_repo_id)

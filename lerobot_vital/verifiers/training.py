@@ -11,10 +11,12 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 from torch import Tensor, nn
 from tqdm import tqdm
 
+from lerobot_vital.verifiers.candidates import CandidateSets
 from lerobot_vital.verifiers.contact_states import (
     CONTACT_DESCRIPTIONS,
     GOAL_REGION_STATES,
@@ -266,16 +268,36 @@ def train_progress_model(
     learning_rate: float | None = None,
     seed: int = 0,
     show_progress: bool = True,
+    candidates: CandidateSets | None = None,
+    ranking_weight: float = 1.0,
+    ranking_sets: int = 8,
+    ranking_margin: float = 0.01,
 ) -> list[float]:
-    """Fit the reward model on the samples (AdamW, cosine schedule). Returns the loss per step."""
+    """Fit the reward model on the samples (AdamW, cosine schedule). Returns the loss per step.
+
+    With ``candidates`` (sibling futures of steering steps, labelled by their real progress), each step also
+    adds ``ranking_weight`` x the pairwise ranking loss of ``ranking_sets`` of them
+    (:meth:`~VitalProgressRewardModel.ranking_loss_on_sets`) on the model's camera: what mode selection asks
+    of the verifier is to order siblings, which per-frame progress targets alone teach only loosely.
+    """
     if len(samples) == 0:
         raise ValueError("no progress samples to train on")
+    ranked = None
+    if candidates is not None:
+        frames = candidates.camera_frames(model.config.image_key, "the progress model's candidate sets")
+        keep = np.flatnonzero(np.ptp(candidates.progress, axis=1) > ranking_margin)
+        if len(keep) == 0:
+            raise ValueError(
+                f"no candidate set's progress spreads by more than ranking_margin={ranking_margin}"
+            )
+        ranked = (frames, candidates.progress, candidates.texts, keep)
+        logger.info("ranking on %d of %d candidate sets", len(keep), len(candidates))
     lr = learning_rate or model.config.learning_rate
     optimizer = torch.optim.AdamW(model.get_optim_params(), lr=lr, weight_decay=model.config.weight_decay)
     scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=max(steps, 1), eta_min=lr * 0.05)
     generator = torch.Generator().manual_seed(seed)
     torch.manual_seed(seed)
-    model.set_text_vocabulary(samples.texts)
+    model.set_text_vocabulary(sorted(set(samples.texts) | (set(candidates.texts) if ranked else set())))
     model.train()
     losses = []
     bar = tqdm(range(steps), desc="progress model", disable=not show_progress)
@@ -284,12 +306,26 @@ def train_progress_model(
         frames = samples.frames[samples.frame_index[idx]].float() / 255.0
         texts = [samples.texts[int(i)] for i in samples.text_index[idx]]
         loss, info = model.loss_on_samples(frames, texts, samples.targets[idx])
+        if ranked is not None:
+            set_frames, progress, set_texts, keep = ranked
+            pick = keep[torch.randint(0, len(keep), (ranking_sets,), generator=generator).numpy()]
+            rank_loss, rank_info = model.ranking_loss_on_sets(
+                torch.from_numpy(set_frames[pick]).float() / 255.0,
+                [set_texts[i] for i in pick],
+                torch.from_numpy(progress[pick]),
+                ranking_margin,
+            )
+            loss = loss + ranking_weight * rank_loss
+            info = {**info, **rank_info, "loss": loss.item()}
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         nn.utils.clip_grad_norm_(model.get_optim_params(), 1.0)
         optimizer.step()
         scheduler.step()
         losses.append(info["loss"])
-        bar.set_postfix(loss=f"{info['loss']:.3f}", mae=f"{info['progress_mae']:.3f}")
+        postfix = {"loss": f"{info['loss']:.3f}", "mae": f"{info['progress_mae']:.3f}"}
+        if "pair_accuracy" in info:
+            postfix["pairs"] = f"{info['pair_accuracy']:.2f}"
+        bar.set_postfix(postfix)
     model.eval()
     return losses

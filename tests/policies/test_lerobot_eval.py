@@ -299,3 +299,19 @@ def test_oracle_anchors_follow_the_simulator_and_the_imagined_one_is_vital(compo
             assert summary["verifier_pick_gap"] == pytest.approx(np.mean(shortfall))
         if scorer == "progress":  # never less real progress over the lookahead than the world model's pick
             assert summary["anchor_gain"] >= 0
+
+    # The executed candidates kept as candidate sets: their real final frames score as the oracle scored them.
+    from lerobot_vital.verifiers.candidates import CandidateSets, CandidateSetWriter, score_candidates
+
+    writer = CandidateSetWriter()
+    episode, records = oracle_episode(
+        env, branch_env, look, pre, post, 7, "orange", "verifier", False, candidate_sets=writer
+    )
+    sets = CandidateSets.load(writer.build().save(tmp_path / "candidates.npz"))
+    assert len(sets) == 2 and sets.cameras == list(look.sampler.image_keys)
+    assert sets.frames[look.config.verifier_camera].shape == (2, 3, 3, SIZE, SIZE)
+    assert sets.steps.tolist() == [0, 8] and sets.seeds.tolist() == [7, 7]
+    assert all("frames" not in o for r in records for o in r["outcomes"])
+    np.testing.assert_allclose(sets.progress, [[o["progress"] for o in r["outcomes"]] for r in records])
+    scores = score_candidates(sets, look.visual_verifier.score, look.config.verifier_camera)
+    np.testing.assert_allclose(scores, [[o["real_score"] for o in r["outcomes"]] for r in records], atol=1e-5)

@@ -158,3 +158,83 @@ def test_unknown_saved_type_names_the_file(tmp_path):
     (tmp_path / "config.json").write_text(json.dumps({"type": "tactile_alignment"}))
     with pytest.raises(ValueError, match="config.json"):
         load_visual_verifier(tmp_path)
+
+
+def _candidate_sets(g: torch.Generator, sets: int, n: int = 5):
+    """Sibling frames whose real progress is the width of an orange bar (what a steering step ranks)."""
+    import numpy as np
+
+    from lerobot_vital.verifiers.candidates import CandidateSets
+
+    width = torch.randint(1, 12, (sets, n), generator=g)
+    frames = torch.full((sets, n, 3, 16, 16), 0.9)
+    for s in range(sets):
+        for i in range(n):
+            frames[s, i, :, 6:10, : int(width[s, i])] = torch.tensor([1.0, 0.5, 0.0]).view(3, 1, 1)
+    return CandidateSets(
+        {"observation.images.front": (frames * 255).to(torch.uint8).numpy()},
+        (width.float() / 12).numpy(),
+        [ORANGE] * sets,
+        np.arange(sets),
+        np.zeros(sets, dtype=np.int64),
+    )
+
+
+def test_ranking_loss_teaches_the_order_of_sibling_candidates(tiny_text_encoder_dir, tmp_path):
+    """Per-frame targets carry nothing here (all 0.5); the candidate sets' ranking loss alone must teach the
+    model to order siblings by their real progress."""
+    from lerobot_vital.experiment.diagnostics import candidate_ranking
+    from lerobot_vital.verifiers.candidates import CandidateSets, rank_candidates, score_candidates
+
+    g = torch.Generator().manual_seed(0)
+    train, held_out = _candidate_sets(g, 64), _candidate_sets(g, 16)
+    train = CandidateSets.load(train.save(tmp_path / "train.npz"))
+    frames = torch.from_numpy(train.frames["observation.images.front"].reshape(-1, 3, 16, 16))
+    samples = ProgressSamples(
+        frames=frames,
+        frame_index=torch.arange(len(frames)),
+        text_index=torch.zeros(len(frames), dtype=torch.long),
+        targets=torch.full((len(frames),), 0.5),
+        texts=[ORANGE],
+    )
+    model = _progress_model(tiny_text_encoder_dir, augment=False)
+    before = candidate_ranking(
+        rank_candidates(score_candidates(held_out, model.score, "observation.images.front"), held_out.progress)
+    )
+    losses = train_progress_model(
+        model, samples, steps=150, batch_size=16, learning_rate=3e-3, show_progress=False, candidates=train
+    )
+    assert losses[-1] < losses[0]
+    after = candidate_ranking(
+        rank_candidates(score_candidates(held_out, model.score, "observation.images.front"), held_out.progress)
+    )
+    assert after["rho_score_progress"] > 0.8 > before["rho_score_progress"] + 0.3
+    assert after["verifier_pick_gap"] < after["random_pick_gap"]
+
+    # the model's camera must be in the sets, and a pairless batch has zero loss
+    wrist = _progress_model(tiny_text_encoder_dir, image_key="observation.images.wrist")
+    with pytest.raises(KeyError, match="observation.images.wrist"):
+        train_progress_model(wrist, samples, steps=1, show_progress=False, candidates=train)
+    flat = torch.full((1, 3), 0.5)
+    loss, info = model.ranking_loss_on_sets(torch.rand(1, 3, 3, 16, 16), [ORANGE], flat)
+    assert loss.item() == 0.0 and info["pair_accuracy"] != info["pair_accuracy"]
+
+
+def test_candidate_set_files_are_checked(tmp_path):
+    import numpy as np
+
+    from lerobot_vital.verifiers.candidates import CandidateSets
+
+    g = torch.Generator().manual_seed(1)
+    sets = _candidate_sets(g, 3)
+    with pytest.raises(FileNotFoundError, match="missing.npz"):
+        CandidateSets.load(tmp_path / "missing.npz")
+    np.savez(tmp_path / "other.npz", progress=np.zeros((3, 5)))
+    with pytest.raises(KeyError, match="other.npz"):
+        CandidateSets.load(tmp_path / "other.npz")
+    with pytest.raises(ValueError, match="texts"):
+        CandidateSets(sets.frames, sets.progress, [ORANGE], sets.seeds, sets.steps)
+    both = CandidateSets.load([sets.save(tmp_path / "a.npz"), sets.save(tmp_path / "b.npz")])
+    assert len(both) == 6 and both.texts == sets.texts * 2
+    with pytest.raises(KeyError, match="observation.images.wrist"):
+        both.camera_frames("observation.images.wrist")

@@ -242,6 +242,30 @@ class VitalProgressRewardModel(PreTrainedRewardModel, VisualVerifier):
             )
         return loss, {"loss": loss.item(), "progress_mae": mae.item()}
 
+    def ranking_loss_on_sets(
+        self, frames: Tensor, texts: list[str], progress: Tensor, margin: float = 0.01
+    ) -> tuple[Tensor, dict[str, Any]]:
+        """Pairwise logistic (RankNet) loss over sibling candidates: within each set, every pair whose real
+        progress differs by more than ``margin`` should be ordered the same by the progress logit.
+        frames (M, N, 3, H, W), M texts (the sets' visual objectives), progress (M, N)."""
+        m, n = progress.shape
+        if frames.shape[:2] != (m, n):
+            raise ValueError(f"frames {tuple(frames.shape)} do not match progress {tuple(progress.shape)}")
+        x = self._prepare(frames.reshape(m * n, *frames.shape[2:]))
+        if self.training and self.config.augment:
+            x = augment_frames(x, self.config)
+        text = self.embed_texts([t for t in texts for _ in range(n)])
+        logit = self.net(x, text)[:, 0].reshape(m, n)
+        progress = progress.to(logit.device, torch.float32)
+        better = (progress[:, :, None] - progress[:, None, :]) > margin  # (M, N, N): i made more than j
+        diff = logit[:, :, None] - logit[:, None, :]
+        if not bool(better.any()):
+            zero = logit.sum() * 0.0
+            return zero, {"ranking_loss": 0.0, "pair_accuracy": float("nan")}
+        loss = nn.functional.softplus(-diff[better]).mean()
+        accuracy = (diff[better] > 0).float().mean()
+        return loss, {"ranking_loss": loss.item(), "pair_accuracy": accuracy.item()}
+
     def get_optim_params(self) -> list[nn.Parameter]:
         return list(self.net.parameters())
 

@@ -1,0 +1,106 @@
+"""Do visual verifiers order a steering step's candidates by their real progress? Offline, on saved candidates.
+
+Reads candidate sets (``bench_oracle.py --save_candidates``: per steering step, every candidate's real
+final frame of each camera after the lookahead and its real goal progress) and scores them with each
+visual verifier given, on the camera it was trained on (``path@camera`` picks another; ``a+b`` averages
+the scores of several verifiers, e.g. a front-camera and a wrist-camera one). No simulation: seconds per
+verifier, so verifiers can be compared on the same thousands of candidates before a whole-episode run.
+
+Reported per verifier, over all steps and split at the task's stage progress (wiping: 0.3, eraser held
+over the commanded marks): the rank correlation of scores with real progress, how much less progress
+the verifier's pick makes than the best candidate, and what a random pick loses.
+
+    python benchmarks/bench_verifier_ranking.py \\
+        --candidates=benchmarks/results/diagnostics/candidates_wipe.verifier+edit.npz \\
+        --verifiers checkpoints/vital_sim/wipe/visual_verifier outputs/wrist+outputs/front
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from lerobot_vital.experiment.diagnostics import (
+    cell,
+    print_markdown_table,
+    stage_progress,
+    staged_ranking,
+    write_json,
+)
+from lerobot_vital.verifiers import load_visual_verifier
+from lerobot_vital.verifiers.candidates import CandidateSets, rank_candidates, score_candidates
+
+
+def verifier_scores(spec: str, sets: CandidateSets) -> tuple[np.ndarray, list[str]]:
+    """(S, N) scores of ``spec`` (``path[@camera]`` joined by ``+``, averaged) and the cameras it used."""
+    parts, cameras = [], []
+    for item in spec.split("+"):
+        path, _, camera = item.partition("@")
+        verifier = load_visual_verifier(path)
+        camera = camera or getattr(verifier.config, "image_key", "observation.images.front")
+        parts.append(score_candidates(sets, verifier.score, camera))
+        cameras.append(camera)
+    return np.mean(parts, axis=0), cameras
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--candidates", nargs="+", required=True, help="candidate-set .npz files")
+    parser.add_argument("--verifiers", nargs="+", required=True, help="path[@camera][+path[@camera]...]")
+    parser.add_argument("--task", default="wipe", help="sets the stage split")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    parser.add_argument(
+        "--out", default=str(Path(__file__).parent / "results" / "diagnostics" / "verifier_ranking_wipe.json")
+    )
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    sets = CandidateSets.load(args.candidates)
+    split = stage_progress(args.task)
+    results = {}
+    for spec in args.verifiers:
+        start = time.perf_counter()
+        scores, cameras = verifier_scores(spec, sets)
+        results[spec] = {
+            "cameras": cameras,
+            "seconds": time.perf_counter() - start,
+            **staged_ranking(rank_candidates(scores, sets.progress), split),
+        }
+    header = ["verifier", "steps", "n", "progress spread", "rank correlation", "its pick's shortfall"]
+    header.append("random pick's shortfall")
+    rows = []
+    for spec, r in results.items():
+        for name, part in [("all", r), *r.get("stages", {}).items()]:
+            rows.append(
+                [
+                    spec,
+                    name,
+                    part["ranked_steps"],
+                    cell(part["progress_spread"], ".3f"),
+                    f"{part['rho_score_progress']:+.2f} ± {part['rho_score_progress_se']:.2f}",
+                    f"{part['verifier_pick_gap']:.3f} ± {part['verifier_pick_gap_se']:.3f}",
+                    cell(part["random_pick_gap"], ".3f"),
+                ]
+            )
+    print(f"\n{len(sets)} steering steps x {sets.progress.shape[1]} candidates from {args.candidates}")
+    print_markdown_table(header, rows)
+    write_json(
+        args.out,
+        {
+            "candidates": args.candidates,
+            "task": args.task,
+            "num_steps": len(sets),
+            "num_candidates": int(sets.progress.shape[1]),
+            "seeds": sorted({int(s) for s in sets.seeds}),
+            "verifiers": results,
+        },
+    )
+
+
+if __name__ == "__main__":
+    main()
