@@ -199,14 +199,18 @@ def test_ranking_loss_teaches_the_order_of_sibling_candidates(tiny_text_encoder_
     )
     model = _progress_model(tiny_text_encoder_dir, augment=False)
     before = candidate_ranking(
-        rank_candidates(score_candidates(held_out, model.score, "observation.images.front"), held_out.progress)
+        rank_candidates(
+            score_candidates(held_out, model.score, "observation.images.front"), held_out.progress
+        )
     )
     losses = train_progress_model(
         model, samples, steps=150, batch_size=16, learning_rate=3e-3, show_progress=False, candidates=train
     )
     assert losses[-1] < losses[0]
     after = candidate_ranking(
-        rank_candidates(score_candidates(held_out, model.score, "observation.images.front"), held_out.progress)
+        rank_candidates(
+            score_candidates(held_out, model.score, "observation.images.front"), held_out.progress
+        )
     )
     assert after["rho_score_progress"] > 0.8 > before["rho_score_progress"] + 0.3
     assert after["verifier_pick_gap"] < after["random_pick_gap"]
