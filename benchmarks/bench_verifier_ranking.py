@@ -1,7 +1,8 @@
 """Do visual verifiers order a steering step's candidates by their real progress? Offline, on saved candidates.
 
 Reads candidate sets (``bench_oracle.py --save_candidates``: per steering step, every candidate's real
-final frame of each camera after the lookahead and its real goal progress) and scores them with each
+final frame of each camera after the lookahead, the world model's imagined one, and its real goal progress)
+and scores them - real frames (a perfect world model) and imagined frames (what ViTaL scores) - with each
 visual verifier given, on the camera it was trained on (``path@camera`` picks another; ``a+b`` averages
 the scores of several verifiers, e.g. a front-camera and a wrist-camera one). No simulation: seconds per
 verifier, so verifiers can be compared on the same thousands of candidates before a whole-episode run.
@@ -35,14 +36,15 @@ from lerobot_vital.verifiers import load_visual_verifier
 from lerobot_vital.verifiers.candidates import CandidateSets, rank_candidates, score_candidates
 
 
-def verifier_scores(spec: str, sets: CandidateSets) -> tuple[np.ndarray, list[str]]:
-    """(S, N) scores of ``spec`` (``path[@camera]`` joined by ``+``, averaged) and the cameras it used."""
+def verifier_scores(spec: str, sets: CandidateSets, source: str) -> tuple[np.ndarray, list[str]]:
+    """(S, N) scores of ``spec`` (``path[@camera]`` joined by ``+``, averaged) of the ``source`` frames, and
+    the cameras it used."""
     parts, cameras = [], []
     for item in spec.split("+"):
         path, _, camera = item.partition("@")
         verifier = load_visual_verifier(path)
         camera = camera or getattr(verifier.config, "image_key", "observation.images.front")
-        parts.append(score_candidates(sets, verifier.score, camera))
+        parts.append(score_candidates(sets, verifier.score, camera, source))
         cameras.append(camera)
     return np.mean(parts, axis=0), cameras
 
@@ -62,31 +64,43 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     sets = CandidateSets.load(args.candidates)
     split = stage_progress(args.task)
-    results = {}
+    sources = [s for s, frames in sets.sources().items() if frames]
+    results: dict[str, dict] = {}
     for spec in args.verifiers:
-        start = time.perf_counter()
-        scores, cameras = verifier_scores(spec, sets)
-        results[spec] = {
-            "cameras": cameras,
-            "seconds": time.perf_counter() - start,
-            **staged_ranking(rank_candidates(scores, sets.progress), split),
-        }
-    header = ["verifier", "steps", "n", "progress spread", "rank correlation", "its pick's shortfall"]
+        for source in sources:
+            start = time.perf_counter()
+            scores, cameras = verifier_scores(spec, sets, source)
+            results.setdefault(spec, {})[source] = {
+                "cameras": cameras,
+                "seconds": time.perf_counter() - start,
+                **staged_ranking(rank_candidates(scores, sets.progress), split),
+            }
+    header = [
+        "verifier",
+        "frames",
+        "steps",
+        "n",
+        "progress spread",
+        "rank correlation",
+        "its pick's shortfall",
+    ]
     header.append("random pick's shortfall")
     rows = []
-    for spec, r in results.items():
-        for name, part in [("all", r), *r.get("stages", {}).items()]:
-            rows.append(
-                [
-                    spec,
-                    name,
-                    part["ranked_steps"],
-                    cell(part["progress_spread"], ".3f"),
-                    f"{part['rho_score_progress']:+.2f} ± {part['rho_score_progress_se']:.2f}",
-                    f"{part['verifier_pick_gap']:.3f} ± {part['verifier_pick_gap_se']:.3f}",
-                    cell(part["random_pick_gap"], ".3f"),
-                ]
-            )
+    for spec, by_source in results.items():
+        for source, r in by_source.items():
+            for name, part in [("all", r), *r.get("stages", {}).items()]:
+                rows.append(
+                    [
+                        spec,
+                        source,
+                        name,
+                        part["ranked_steps"],
+                        cell(part["progress_spread"], ".3f"),
+                        f"{part['rho_score_progress']:+.2f} ± {part['rho_score_progress_se']:.2f}",
+                        f"{part['verifier_pick_gap']:.3f} ± {part['verifier_pick_gap_se']:.3f}",
+                        cell(part["random_pick_gap"], ".3f"),
+                    ]
+                )
     print(f"\n{len(sets)} steering steps x {sets.progress.shape[1]} candidates from {args.candidates}")
     print_markdown_table(header, rows)
     write_json(

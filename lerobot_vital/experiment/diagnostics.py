@@ -217,8 +217,8 @@ class OracleSteerer:
     world model); ``progress`` the best real goal progress there, ties broken by that score (a perfect world
     model and verifier). ``outcome(chunk, text)`` returns a candidate's real outcome
     (:func:`lookahead_outcome`). One env at a time; ``records`` holds one entry per steering step, and
-    ``frames`` one per oracle step where the outcomes carry frames: (visual objective, camera -> (N, 3, H,
-    W) uint8).
+    ``frames`` one per oracle step where the outcomes carry frames: (visual objective, camera -> the real
+    final frames (N, 3, H, W) uint8, camera -> the world model's imagined ones).
     """
 
     def __init__(self, steerer, scorer: str, edit: bool, outcome: Callable[..., dict]) -> None:
@@ -242,7 +242,11 @@ class OracleSteerer:
             frames = [o.pop("frames") for o in outcomes if "frames" in o]
             if frames:
                 stacked = {k: np.stack([f[k] for f in frames]) for k in frames[0]}
-                self.frames.append((visual_texts[0], stacked))
+                imagined = {}
+                if result.imagined is not None:
+                    decoded = steerer.world_model.decode(result.imagined, keys=list(stacked))
+                    imagined = {k: np.stack([frame_uint8(f) for f in decoded[k]]) for k in stacked}
+                self.frames.append((visual_texts[0], stacked, imagined))
             if self.scorer == "progress":
                 keys = [(o["progress"], o["real_score"]) for o in outcomes]
             else:
@@ -274,7 +278,7 @@ def oracle_episode(
     each candidate executed for real on ``branch_env``. Returns the episode's outcome and the per-step
     records (step, the world model's choice, the oracle's, every candidate's real outcome). With
     ``candidate_sets`` (and a scorer that executes the candidates), every step's candidates - their real
-    final frames of the base policy's cameras and their real progress - are added to it."""
+    and imagined final frames of the base policy's cameras and their real progress - are added to it."""
     cameras = tuple(policy.sampler.image_keys) if candidate_sets is not None else ()
 
     def outcome(chunk, text):
@@ -294,9 +298,9 @@ def oracle_episode(
         policy.steerer = steerer
     if candidate_sets is not None:
         oracle_steps = [(s, r) for s, r in zip(steps, oracle.records, strict=True) if "outcomes" in r]
-        for (step, record), (text, frames) in zip(oracle_steps, oracle.frames, strict=True):
+        for (step, record), (text, frames, imagined) in zip(oracle_steps, oracle.frames, strict=True):
             progress = [o["progress"] for o in record["outcomes"]]
-            candidate_sets.add(frames, progress, text, seed, step)
+            candidate_sets.add(frames, progress, text, seed, step, imagined)
     episode = {
         "seed": seed,
         "goal": goal,

@@ -49,6 +49,9 @@ class SteeringResult:
     #: ViTaL's editing strength: per env and action dimension, the mean |edited - anchor| over the executed
     #: actions (normalised units; 0 where the row was not edited)
     edit_shift: Tensor | None = None  # (B, A)
+    #: visual modes: every candidate's imagined latents at the end of the lookahead (B * N rows), what the
+    #: verifier scored after decoding
+    imagined: Latents | None = None
     timing_ms: dict[str, float] = field(default_factory=dict)
 
     def apply_edit(self, executed: Tensor, rewards: list[float]) -> None:
@@ -268,6 +271,7 @@ class Steerer:
             anchor=anchor,
             candidates=first,
             visual_informative=None if informative is None else informative.tolist(),
+            imagined=imagined[-1] if mode in VISUAL_MODES else None,
         )
         # the edit refines a selected mode: a row that selected nothing keeps its plain base chunk, and a
         # step where no row selected anything runs no edit at all

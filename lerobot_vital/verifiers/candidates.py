@@ -2,13 +2,16 @@
 
 At a steering step the policy samples N candidate chunks from the same state; ``benchmarks/bench_oracle.py
 --save_candidates`` executes each over the lookahead and keeps, per step, every candidate's real final
-frame of each camera and its real goal progress. A visual verifier is useful for mode selection exactly
-when its scores of such siblings order them by that progress, which :func:`rank_candidates` measures for
-any verifier without running the simulator again (``benchmarks/bench_verifier_ranking.py``), and which
-the progress model can be trained on (``lerobot-vital-train-verifiers --progress.candidates=...``).
+frame of each camera, the world model's imagined one (what the verifier scores at steering time) and its
+real goal progress. A visual verifier is useful for mode selection exactly when its scores of such
+siblings order them by that progress, which :func:`score_candidates` and
+:func:`lerobot_vital.experiment.diagnostics.candidate_ranking` measure for any verifier without running the
+simulator again (``benchmarks/bench_verifier_ranking.py``), and which the progress model can be trained on
+(``lerobot-vital-train-verifiers --progress.candidates=...``).
 
-One ``.npz`` file per run (numpy arrays, no pickles): ``frames.<camera>`` (S, N, 3, H, W) uint8,
-``progress`` (S, N) float32, ``text`` (S,) the visual objective, ``seed`` and ``step`` (S,) int64.
+One ``.npz`` file per run (numpy arrays, no pickles): ``frames.<camera>`` and ``imagined.<camera>`` (S, N,
+3, H, W) uint8, ``progress`` (S, N) float32, ``text`` (S,) the visual objective, ``seed`` and ``step`` (S,)
+int64.
 """
 
 from __future__ import annotations
@@ -21,24 +24,28 @@ import numpy as np
 import torch
 from torch import Tensor
 
-FRAMES_PREFIX = "frames."
+#: which frames of a candidate: its ``real`` final frame after the lookahead, or the world model's
+#: ``imagined`` one; stored under these prefixes
+SOURCES = {"real": "frames.", "imagined": "imagined."}
 
 
 @dataclass
 class CandidateSets:
-    frames: dict[str, np.ndarray]  # camera -> (S, N, 3, H, W) uint8
+    frames: dict[str, np.ndarray]  # camera -> (S, N, 3, H, W) uint8, the real final frames
     progress: np.ndarray  # (S, N) float32
     texts: list[str]  # (S,)
     seeds: np.ndarray  # (S,) int64, the episode's env seed
     steps: np.ndarray  # (S,) int64, the env step the candidates start from
+    imagined: dict[str, np.ndarray] = field(default_factory=dict)  # camera -> (S, N, 3, H, W) uint8
 
     def __post_init__(self) -> None:
         s, n = self.progress.shape
-        for cam, f in self.frames.items():
-            if f.shape[:2] != (s, n) or f.dtype != np.uint8:
-                raise ValueError(
-                    f"frames.{cam}: shape {f.shape} {f.dtype}, expected ({s}, {n}, 3, H, W) uint8"
-                )
+        for source, frames in self.sources().items():
+            for cam, f in frames.items():
+                if f.shape[:2] != (s, n) or f.dtype != np.uint8:
+                    raise ValueError(
+                        f"{SOURCES[source]}{cam}: shape {f.shape} {f.dtype}, expected ({s}, {n}, 3, H, W) uint8"
+                    )
         for name, v in (("texts", self.texts), ("seeds", self.seeds), ("steps", self.steps)):
             if len(v) != s:
                 raise ValueError(f"{name}: {len(v)} entries for {s} steps")
@@ -46,43 +53,47 @@ class CandidateSets:
     def __len__(self) -> int:
         return int(self.progress.shape[0])
 
+    def sources(self) -> dict[str, dict[str, np.ndarray]]:
+        return {"real": self.frames, "imagined": self.imagined}
+
     @property
     def cameras(self) -> list[str]:
         return list(self.frames)
 
-    def camera_frames(self, camera: str, where: str = "candidate sets") -> np.ndarray:
-        if camera not in self.frames:
-            raise KeyError(f"{where} have no frames of {camera!r}; they have {self.cameras}")
-        return self.frames[camera]
+    def layout(self) -> tuple:
+        """(real cameras, imagined cameras, candidates per step): what files must share to be joined."""
+        return sorted(self.frames), sorted(self.imagined), int(self.progress.shape[1])
 
-    def subset(self, index: np.ndarray) -> CandidateSets:
-        return CandidateSets(
-            {k: v[index] for k, v in self.frames.items()},
-            self.progress[index],
-            [self.texts[i] for i in index],
-            self.seeds[index],
-            self.steps[index],
-        )
+    def camera_frames(self, camera: str, where: str = "candidate sets", source: str = "real") -> np.ndarray:
+        if source not in SOURCES:
+            raise ValueError(f"source={source!r}: expected one of {list(SOURCES)}")
+        frames = self.sources()[source]
+        if camera not in frames:
+            raise KeyError(f"{where} have no {source} frames of {camera!r}; they have {sorted(frames)}")
+        return frames[camera]
 
     def save(self, path: str | Path) -> Path:
         """Write to ``path`` (.npz) through a temporary sibling, so an interrupted write keeps the old file."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(path.name + ".tmp.npz")
+        arrays = {
+            SOURCES[source] + cam: f for source, frames in self.sources().items() for cam, f in frames.items()
+        }
         np.savez_compressed(
             tmp,
             progress=self.progress.astype(np.float32),
             text=np.asarray(self.texts, dtype=np.str_),
             seed=self.seeds.astype(np.int64),
             step=self.steps.astype(np.int64),
-            **{FRAMES_PREFIX + k: v for k, v in self.frames.items()},
+            **arrays,
         )
         tmp.replace(path)
         return path
 
     @classmethod
     def load(cls, paths: str | Path | Sequence[str | Path]) -> CandidateSets:
-        """Read one or more files (concatenated in the given order; they must share cameras and N)."""
+        """Read one or more files (concatenated in the given order; they must share their :meth:`layout`)."""
         paths = [paths] if isinstance(paths, str | Path) else list(paths)
         if not paths:
             raise ValueError("no candidate-set files given")
@@ -94,40 +105,62 @@ class CandidateSets:
                 missing = {"progress", "text", "seed", "step"} - set(z.files)
                 if missing:
                     raise KeyError(f"{p}: not a candidate-set file, it lacks {sorted(missing)}")
-                frames = {k[len(FRAMES_PREFIX) :]: z[k] for k in z.files if k.startswith(FRAMES_PREFIX)}
-                parts.append(cls(frames, z["progress"], [str(t) for t in z["text"]], z["seed"], z["step"]))
-        first = parts[0]
+                real, imagined = (
+                    {k[len(pre) :]: z[k] for k in z.files if k.startswith(pre)} for pre in SOURCES.values()
+                )
+                texts = [str(t) for t in z["text"]]
+                parts.append(cls(real, z["progress"], texts, z["seed"], z["step"], imagined))
         for p, part in zip(paths[1:], parts[1:], strict=True):
-            if part.cameras != first.cameras or part.progress.shape[1] != first.progress.shape[1]:
+            if part.layout() != parts[0].layout():
                 raise ValueError(
-                    f"{p}: cameras {part.cameras} x {part.progress.shape[1]} candidates, but {paths[0]} has "
-                    f"{first.cameras} x {first.progress.shape[1]}"
+                    f"{p}: (cameras, imagined cameras, candidates) {part.layout()}, but {paths[0]} has "
+                    f"{parts[0].layout()}"
                 )
         return cls(
-            {k: np.concatenate([p.frames[k] for p in parts]) for k in first.cameras},
+            _concat([p.frames for p in parts]),
             np.concatenate([p.progress for p in parts]),
             [t for p in parts for t in p.texts],
             np.concatenate([p.seeds for p in parts]),
             np.concatenate([p.steps for p in parts]),
+            _concat([p.imagined for p in parts]),
         )
+
+
+def _concat(stores: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    return {k: np.concatenate([s[k] for s in stores]) for k in stores[0]}
 
 
 @dataclass
 class CandidateSetWriter:
-    """Collects one steering step at a time (:meth:`add`) and writes them all (:meth:`build`, then save)."""
+    """Collects one steering step at a time (:meth:`add`) and builds the :class:`CandidateSets`."""
 
     frames: dict[str, list[np.ndarray]] = field(default_factory=dict)
+    imagined: dict[str, list[np.ndarray]] = field(default_factory=dict)
     progress: list[np.ndarray] = field(default_factory=list)
     texts: list[str] = field(default_factory=list)
     seeds: list[int] = field(default_factory=list)
     steps: list[int] = field(default_factory=list)
 
-    def add(self, frames: dict[str, np.ndarray], progress: Sequence[float], text: str, seed: int, step: int):
-        """frames: camera -> (N, 3, H, W) uint8, the N candidates' real final frames; progress: (N,)."""
-        if self.texts and set(frames) != set(self.frames):
-            raise ValueError(f"cameras {sorted(frames)} differ from the earlier steps' {sorted(self.frames)}")
-        for cam, f in frames.items():
-            self.frames.setdefault(cam, []).append(np.asarray(f, np.uint8))
+    def add(
+        self,
+        frames: dict[str, np.ndarray],
+        progress: Sequence[float],
+        text: str,
+        seed: int,
+        step: int,
+        imagined: dict[str, np.ndarray] | None = None,
+    ) -> None:
+        """frames: camera -> (N, 3, H, W) uint8, the N candidates' real final frames; progress: (N,);
+        imagined: camera -> (N, 3, H, W) uint8, the world model's imagined final frames."""
+        imagined = imagined or {}
+        if self.texts and (set(frames), set(imagined)) != (set(self.frames), set(self.imagined)):
+            raise ValueError(
+                f"cameras {sorted(frames)} / imagined {sorted(imagined)} differ from the earlier steps' "
+                f"{sorted(self.frames)} / {sorted(self.imagined)}"
+            )
+        for store, given in ((self.frames, frames), (self.imagined, imagined)):
+            for cam, f in given.items():
+                store.setdefault(cam, []).append(np.asarray(f, np.uint8))
         self.progress.append(np.asarray(progress, np.float32))
         self.texts.append(text)
         self.seeds.append(int(seed))
@@ -145,6 +178,7 @@ class CandidateSetWriter:
             list(self.texts),
             np.asarray(self.seeds, np.int64),
             np.asarray(self.steps, np.int64),
+            {k: np.stack(v) for k, v in self.imagined.items()},
         )
 
 
@@ -154,18 +188,21 @@ def frame_uint8(frame: Tensor) -> np.ndarray:
 
 
 def score_candidates(
-    sets: CandidateSets, score: Callable[[Tensor, str], Tensor], camera: str, batch_steps: int = 64
+    sets: CandidateSets,
+    score: Callable[[Tensor, str], Tensor],
+    camera: str,
+    source: str = "real",
+    batch_steps: int = 64,
 ) -> np.ndarray:
-    """(S, N) scores of every candidate's real final ``camera`` frame; ``score(frames (M, 3, H, W) in [0,
-    1], text) -> (M,)`` is a visual verifier's ``score``."""
-    frames = sets.camera_frames(camera)
+    """(S, N) scores of every candidate's ``source`` (real or imagined) final ``camera`` frame; ``score(frames
+    (M, 3, H, W) in [0, 1], text) -> (M,)`` is a visual verifier's ``score``."""
+    frames = sets.camera_frames(camera, source=source)
     s, n = sets.progress.shape
     out = np.zeros((s, n), np.float64)
     for start in range(0, s, batch_steps):
-        stop = min(start + batch_steps, s)
         # steps that share a text are scored in one call
         by_text: dict[str, list[int]] = {}
-        for i in range(start, stop):
+        for i in range(start, min(start + batch_steps, s)):
             by_text.setdefault(sets.texts[i], []).append(i)
         for text, idx in by_text.items():
             x = torch.from_numpy(frames[idx].reshape(-1, *frames.shape[2:])).float() / 255.0

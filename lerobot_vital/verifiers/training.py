@@ -277,27 +277,33 @@ def train_progress_model(
 
     With ``candidates`` (sibling futures of steering steps, labelled by their real progress), each step also
     adds ``ranking_weight`` x the pairwise ranking loss of ``ranking_sets`` of them
-    (:meth:`~VitalProgressRewardModel.ranking_loss_on_sets`) on the model's camera: what mode selection asks
-    of the verifier is to order siblings, which per-frame progress targets alone teach only loosely.
+    (:meth:`~VitalProgressRewardModel.ranking_loss_on_sets`) on the model's camera, their real final frames
+    or, where the sets hold them, the world model's imagined ones (each step one of the two, at random):
+    what mode selection asks of the verifier is to order siblings - as the world model imagines them - by
+    their real progress, which per-frame progress targets alone teach only loosely.
     """
     if len(samples) == 0:
         raise ValueError("no progress samples to train on")
-    ranked = None
+    pools = []  # (S, N, 3, H, W) uint8 frames to rank: the real ones, then the imagined ones if any
     if candidates is not None:
-        frames = candidates.camera_frames(model.config.image_key, "the progress model's candidate sets")
         keep = np.flatnonzero(np.ptp(candidates.progress, axis=1) > ranking_margin)
         if len(keep) == 0:
             raise ValueError(
                 f"no candidate set's progress spreads by more than ranking_margin={ranking_margin}"
             )
-        ranked = (frames, candidates.progress, candidates.texts, keep)
-        logger.info("ranking on %d of %d candidate sets", len(keep), len(candidates))
+        where = "the progress model's candidate sets"
+        pools.append(candidates.camera_frames(model.config.image_key, where))
+        if model.config.image_key in candidates.imagined:
+            pools.append(candidates.camera_frames(model.config.image_key, where, "imagined"))
+        logger.info(
+            "ranking on %d of %d candidate sets, %d frame sources", len(keep), len(candidates), len(pools)
+        )
     lr = learning_rate or model.config.learning_rate
     optimizer = torch.optim.AdamW(model.get_optim_params(), lr=lr, weight_decay=model.config.weight_decay)
     scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=max(steps, 1), eta_min=lr * 0.05)
     generator = torch.Generator().manual_seed(seed)
     torch.manual_seed(seed)
-    model.set_text_vocabulary(sorted(set(samples.texts) | (set(candidates.texts) if ranked else set())))
+    model.set_text_vocabulary(sorted(set(samples.texts) | (set(candidates.texts) if pools else set())))
     model.train()
     losses = []
     bar = tqdm(range(steps), desc="progress model", disable=not show_progress)
@@ -306,13 +312,13 @@ def train_progress_model(
         frames = samples.frames[samples.frame_index[idx]].float() / 255.0
         texts = [samples.texts[int(i)] for i in samples.text_index[idx]]
         loss, info = model.loss_on_samples(frames, texts, samples.targets[idx])
-        if ranked is not None:
-            set_frames, progress, set_texts, keep = ranked
+        if pools:
             pick = keep[torch.randint(0, len(keep), (ranking_sets,), generator=generator).numpy()]
+            source = pools[int(torch.randint(0, len(pools), (1,), generator=generator))]
             rank_loss, rank_info = model.ranking_loss_on_sets(
-                torch.from_numpy(set_frames[pick]).float() / 255.0,
-                [set_texts[i] for i in pick],
-                torch.from_numpy(progress[pick]),
+                torch.from_numpy(source[pick]).float() / 255.0,
+                [candidates.texts[i] for i in pick],
+                torch.from_numpy(candidates.progress[pick]),
                 ranking_margin,
             )
             loss = loss + ranking_weight * rank_loss

@@ -315,3 +315,23 @@ def test_oracle_anchors_follow_the_simulator_and_the_imagined_one_is_vital(compo
     np.testing.assert_allclose(sets.progress, [[o["progress"] for o in r["outcomes"]] for r in records])
     scores = score_candidates(sets, look.visual_verifier.score, look.config.verifier_camera)
     np.testing.assert_allclose(scores, [[o["real_score"] for o in r["outcomes"]] for r in records], atol=1e-5)
+    # and the world model's imagined final frames score as the steerer scored them when it chose
+    assert sorted(sets.imagined) == sorted(sets.frames)
+    camera = look.config.verifier_camera
+    imagined = score_candidates(sets, look.visual_verifier.score, camera, source="imagined")
+    look.steerer = recorder = _Recorder(look.steerer)
+    run_steered_episode(env, look, pre, post, 7, "orange")
+    look.steerer = recorder.steerer
+    # (the first step's candidates are the same: later the oracle's anchors led elsewhere)
+    np.testing.assert_allclose(imagined[0], recorder.results[0].visual_scores[0].numpy(), atol=2e-2)
+
+
+class _Recorder:
+    """Wraps a steerer and keeps its results."""
+
+    def __init__(self, steerer) -> None:
+        self.steerer, self.results = steerer, []
+
+    def __call__(self, *args, **kwargs):
+        self.results.append(self.steerer(*args, **kwargs))
+        return self.results[-1]
