@@ -93,8 +93,19 @@ class CandidateSets:
 
     @classmethod
     def load(cls, paths: str | Path | Sequence[str | Path]) -> CandidateSets:
-        """Read one or more files (concatenated in the given order; they must share their :meth:`layout`)."""
-        paths = [paths] if isinstance(paths, str | Path) else list(paths)
+        """Read one or more files, or directories of them (``lerobot-vital-record-candidates`` writes one per
+        episode), concatenated in the given order (a directory's in name order); they must share their
+        :meth:`layout`."""
+        given = [paths] if isinstance(paths, str | Path) else list(paths)
+        paths = []
+        for p in given:
+            if Path(p).is_dir():
+                found = sorted(f for f in Path(p).glob("*.npz") if not f.name.endswith(".tmp.npz"))
+                if not found:
+                    raise FileNotFoundError(f"candidate-set directory {p} holds no .npz files")
+                paths += found
+            else:
+                paths.append(p)
         if not paths:
             raise ValueError("no candidate-set files given")
         parts = []

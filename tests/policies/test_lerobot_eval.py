@@ -335,3 +335,32 @@ class _Recorder:
     def __call__(self, *args, **kwargs):
         self.results.append(self.steerer(*args, **kwargs))
         return self.results[-1]
+
+
+def test_record_candidates_writes_one_file_per_episode_and_resumes(components, tmp_path):
+    from lerobot_vital.experiment.bundle import write_bundle
+    from lerobot_vital.scripts.record_candidates import (
+        RecordCandidatesConfig,
+        episode_file,
+        record_candidates,
+    )
+    from lerobot_vital.verifiers.candidates import CandidateSets
+
+    bundle = write_bundle(tmp_path / "bundle", num_candidates=3, **_parts(components))
+    out = tmp_path / "candidates"
+    cfg = RecordCandidatesConfig(
+        policy_path=str(bundle), output_dir=str(out), num_episodes=2, seed=300000, episode_length=16
+    )
+    first = record_candidates(cfg)
+    assert sorted(e["seed"] for e in first) == [300000, 300001]
+    assert [e["goal"] for e in sorted(first, key=lambda e: e["seed"])] == ["orange", "black"]
+    sets = CandidateSets.load(out)
+    assert len(sets) == 4 and sets.seeds.tolist() == [300000, 300000, 300001, 300001]
+    assert sets.progress.shape == (4, 3) and sorted(sets.imagined) == sorted(sets.frames)
+    # an interrupted run resumes with the episodes it has not written
+    episode_file(out, 300001).unlink()
+    again = record_candidates(cfg)
+    assert [e["seed"] for e in again] == [300001] and record_candidates(cfg) == []
+    np.testing.assert_array_equal(CandidateSets.load(out).progress, sets.progress)
+    with pytest.raises(ValueError, match="scorer"):
+        RecordCandidatesConfig(policy_path=str(bundle), output_dir=str(out), scorer="imagined")

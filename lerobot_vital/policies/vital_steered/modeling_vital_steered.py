@@ -207,6 +207,11 @@ class VitalSteeredPolicy(PreTrainedPolicy):
             "and the world model with lerobot-vital-train-world-model"
         )
 
+    def reseed(self, seed: int) -> None:
+        """Make the next :meth:`reset` seed the steering noise with ``seed`` (and the k-th after it with
+        ``seed + k``): an episode that must not depend on the episodes run before it in this process."""
+        self.config.seed, self._resets = seed, -1
+
     def reset(self) -> None:
         """Clear queues and phase state; re-seed the steering noise (call on env.reset()).
 

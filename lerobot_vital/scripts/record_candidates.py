@@ -1,0 +1,169 @@
+"""Record candidate sets on the simulated benchmark: what a steering step chooses between, labelled by the simulator.
+
+Runs whole episodes of a steered policy in visual-lookahead mode. At every steering step each of its N
+candidates is executed for real over the lookahead from the same state (the env is rebuilt by a seeded
+reset and a replay), and its real final frames (every camera), the world model's imagined ones and its
+real goal progress are kept (:mod:`lerobot_vital.verifiers.candidates`). The anchor that the episode goes on
+with is picked by ``scorer``: ``progress`` (the simulator's progress at the end of the lookahead) visits
+the states a good steering reaches, which is where a verifier has to tell the candidates apart.
+
+The progress model trains on such sets with a ranking loss (``lerobot-vital-train-verifiers
+--progress.candidates='[<output_dir>]'``), and ``benchmarks/bench_verifier_ranking.py`` scores verifiers on
+them. Keep their seeds apart from the evaluations' (lerobot-eval uses 100000+, the branch-and-compare
+benchmarks 200000+). One file per episode (``seed_<seed>.npz``): an interrupted run resumes with the
+episodes it has not written.
+
+    lerobot-vital-record-candidates --policy_path=checkpoints/vital_sim/wipe \\
+        --output_dir=outputs/vital_sim/wipe/candidates --num_episodes=20 --seed=300000 --workers=2
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import multiprocessing as mp
+from dataclasses import dataclass
+from pathlib import Path
+
+import draccus
+
+from lerobot_vital.scripts._cli import run_cli
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass
+class RecordCandidatesConfig:
+    """Args:
+    policy_path: a ``vital_steered`` policy directory (its base policy samples the candidates, its world
+        model imagines them, its visual verifier breaks the ``progress`` scorer's ties).
+    output_dir: where the per-episode ``seed_<seed>.npz`` files and ``episodes.jsonl`` go.
+    task: benchmark task; episodes alternate its two goals.
+    num_episodes: episodes, with env seeds ``seed`` .. ``seed + num_episodes - 1``.
+    scorer: how the anchor that is executed is picked: ``progress`` or ``verifier`` (its real-frame score).
+    edit: apply the policy's tactile edit to the anchor (ViTaL), as the steered policy would.
+    episode_length: step limit; None uses the task's.
+    workers: episodes recorded in parallel processes.
+    torch_threads: torch threads per process.
+    world_model, visual_verifier, tactile_verifier: replace the policy's components (paths).
+    """
+
+    policy_path: str = "checkpoints/vital_sim/wipe"
+    output_dir: str = ""
+    task: str = "wipe"
+    num_episodes: int = 20
+    seed: int = 300000
+    scorer: str = "progress"
+    edit: bool = False
+    episode_length: int | None = None
+    workers: int = 1
+    torch_threads: int = 1
+    world_model: str | None = None
+    visual_verifier: str | None = None
+    tactile_verifier: str | None = None
+    verifier_camera: str | None = None
+
+    def __post_init__(self) -> None:
+        if not self.output_dir:
+            raise ValueError("output_dir: give the directory for the candidate sets (--output_dir=...)")
+        if self.scorer not in ("progress", "verifier"):
+            raise ValueError(
+                f"scorer={self.scorer!r}: expected 'progress' or 'verifier' (both execute the candidates)"
+            )
+        if self.num_episodes < 1 or self.workers < 1:
+            raise ValueError(f"num_episodes ({self.num_episodes}) and workers ({self.workers}) must be >= 1")
+        if not (Path(self.policy_path) / "config.json").is_file():
+            raise FileNotFoundError(
+                f"policy_path {self.policy_path}: no config.json (not a policy directory)"
+            )
+
+
+def episode_file(output_dir: str | Path, seed: int) -> Path:
+    return Path(output_dir) / f"seed_{seed}.npz"
+
+
+_WORKER: dict = {}
+
+
+def _init_worker(cfg: RecordCandidatesConfig) -> None:
+    import torch
+
+    from lerobot_vital.envs.vital_sim_env import VitalSimEnv
+    from lerobot_vital.experiment.diagnostics import (
+        RecordingEnv,
+        component_overrides,
+        load_steered,
+        policy_image_size,
+    )
+
+    torch.set_num_threads(cfg.torch_threads)
+    policy, pre, post = load_steered(cfg.policy_path, "visual_lookahead", **component_overrides(cfg))
+    size = policy_image_size(policy)
+    length = cfg.episode_length
+    envs = (
+        RecordingEnv(VitalSimEnv(cfg.task, "random", size, episode_length=length)),
+        VitalSimEnv(cfg.task, "random", size, episode_length=length),
+    )
+    _WORKER.update(cfg=cfg, policy=(policy, pre, post), envs=envs)
+
+
+def _record_episode(job: tuple[int, int]) -> dict:
+    from lerobot_vital.envs.tasks import GOALS
+    from lerobot_vital.experiment.diagnostics import oracle_episode
+    from lerobot_vital.verifiers.candidates import CandidateSetWriter
+
+    index, seed = job
+    cfg, (policy, pre, post), (env, branch_env) = _WORKER["cfg"], _WORKER["policy"], _WORKER["envs"]
+    goal = GOALS[cfg.task][index % 2]
+    writer = CandidateSetWriter()
+    policy.reseed(seed)  # the episode's noise draws do not depend on which episodes this worker ran before
+    episode, _ = oracle_episode(
+        env, branch_env, policy, pre, post, seed, goal, cfg.scorer, cfg.edit, candidate_sets=writer
+    )
+    writer.build().save(episode_file(cfg.output_dir, seed))
+    return {**episode, "candidate_sets": len(writer)}
+
+
+def record_candidates(cfg: RecordCandidatesConfig) -> list[dict]:
+    """Record the episodes not yet written; returns the outcomes of those recorded now."""
+    out = Path(cfg.output_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = [
+        (i, cfg.seed + i) for i in range(cfg.num_episodes) if not episode_file(out, cfg.seed + i).is_file()
+    ]
+    if len(jobs) < cfg.num_episodes:
+        logger.info("%d of %d episodes already in %s", cfg.num_episodes - len(jobs), cfg.num_episodes, out)
+    if not jobs:
+        return []
+    (out / "record_config.json").write_text(json.dumps(draccus.encode(cfg), indent=2))
+    done = []
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(min(cfg.workers, len(jobs)), initializer=_init_worker, initargs=(cfg,)) as pool:
+        for episode in pool.imap_unordered(_record_episode, jobs):
+            done.append(episode)
+            with (out / "episodes.jsonl").open("a") as f:
+                f.write(json.dumps(episode) + "\n")
+            logger.info(
+                "seed %d %s: %d candidate sets, success %s, progress %.2f (%d/%d)",
+                episode["seed"],
+                episode["goal"],
+                episode["candidate_sets"],
+                episode["is_success"],
+                episode["progress"],
+                len(done),
+                len(jobs),
+            )
+    return done
+
+
+@draccus.wrap()
+def _main(cfg: RecordCandidatesConfig) -> None:
+    record_candidates(cfg)
+
+
+def main() -> None:
+    run_cli(_main, "lerobot-vital-record-candidates")
+
+
+if __name__ == "__main__":
+    main()
