@@ -9,7 +9,9 @@ verifier, so verifiers can be compared on the same thousands of candidates befor
 
 Reported per verifier, over all steps and split at the task's stage progress (wiping: 0.3, eraser held
 over the commanded marks): the rank correlation of scores with real progress, how much less progress
-the verifier's pick makes than the best candidate, and what a random pick loses.
+the verifier's pick makes than the best candidate, and what a random pick loses. Then, per camera, how
+well the imagined frames separate the candidates: the siblings' distance from each other, real and
+imagined, the imagined frames' error, and how the two distance patterns correlate.
 
     python benchmarks/bench_verifier_ranking.py \\
         --candidates=benchmarks/results/diagnostics/candidates_wipe.verifier+edit.npz \\
@@ -27,6 +29,7 @@ import torch
 
 from lerobot_vital.experiment.diagnostics import (
     cell,
+    imagination_fidelity,
     print_markdown_table,
     stage_progress,
     staged_ranking,
@@ -103,6 +106,27 @@ def main() -> None:
                 )
     print(f"\n{len(sets)} steering steps x {sets.progress.shape[1]} candidates from {args.candidates}")
     print_markdown_table(header, rows)
+    fidelity = {cam: imagination_fidelity(sets, cam) for cam in sets.cameras if cam in sets.imagined}
+    if fidelity:
+        print("\nthe imagined final frames against the real ones (mean absolute pixel difference, [0, 1])")
+        print_markdown_table(
+            [
+                "camera",
+                "real siblings apart",
+                "imagined siblings apart",
+                "imagined vs real",
+                "distance corr.",
+            ],
+            [
+                [cam]
+                + [
+                    f"{f[k]:.4f} ± {f[k + '_se']:.4f}"
+                    for k in ("real_sibling_distance", "imagined_sibling_distance", "imagined_error")
+                ]
+                + [f"{f['distance_corr']:+.2f} ± {f['distance_corr_se']:.2f}"]
+                for cam, f in fidelity.items()
+            ],
+        )
     write_json(
         args.out,
         {
@@ -112,6 +136,7 @@ def main() -> None:
             "num_candidates": int(sets.progress.shape[1]),
             "seeds": sorted({int(s) for s in sets.seeds}),
             "verifiers": results,
+            "imagination_fidelity": fidelity,
         },
     )
 

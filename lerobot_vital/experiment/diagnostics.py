@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from lerobot_vital.verifiers.candidates import CandidateSetWriter, frame_uint8
+from lerobot_vital.verifiers.candidates import CandidateSets, CandidateSetWriter, frame_uint8
 
 #: on_steer(prefix (executed raw actions so far), last_steering dict of the policy)
 SteerCallback = Callable[[list[np.ndarray], dict], None]
@@ -373,6 +373,38 @@ def candidate_ranking(records: list[dict]) -> dict:
         max(p) - p[int(np.argmax(s))] for s, p in zip(scores, progress, strict=True)
     )
     out["random_pick_gap"], _ = mean_se(max(p) - float(np.mean(p)) for p in progress)
+    return out
+
+
+def imagination_fidelity(sets: CandidateSets, camera: str) -> dict:
+    """How well the world model's imagined final frames of a steering step's candidates tell them apart,
+    per step and averaged (mean +- s.e.): the mean absolute pixel difference between siblings' real frames
+    and between their imagined ones, the imagined frames' error against the real ones, and the correlation
+    of the siblings' pairwise distances real against imagined (1: the imagination separates the candidates
+    as reality does)."""
+    real = sets.camera_frames(camera).astype(np.float32) / 255.0
+    imagined = sets.camera_frames(camera, source="imagined").astype(np.float32) / 255.0
+    s, n = real.shape[:2]
+    pairs = np.triu_indices(n, 1)
+    rows = {
+        "real_sibling_distance": [],
+        "imagined_sibling_distance": [],
+        "imagined_error": [],
+        "distance_corr": [],
+    }
+    for k in range(s):
+        x, y = real[k].reshape(n, -1), imagined[k].reshape(n, -1)
+        dx = np.abs(x[:, None] - x[None]).mean(-1)[pairs]
+        dy = np.abs(y[:, None] - y[None]).mean(-1)[pairs]
+        rows["real_sibling_distance"].append(dx.mean())
+        rows["imagined_sibling_distance"].append(dy.mean())
+        rows["imagined_error"].append(np.abs(x - y).mean())
+        rows["distance_corr"].append(
+            float(np.corrcoef(dx, dy)[0, 1]) if np.ptp(dx) and np.ptp(dy) else float("nan")
+        )
+    out: dict = {"steps": s}
+    for key, values in rows.items():
+        out[key], out[key + "_se"] = mean_se(values)
     return out
 
 

@@ -46,6 +46,7 @@ class RecordCandidatesConfig:
     workers: episodes recorded in parallel processes.
     torch_threads: torch threads per process.
     world_model, visual_verifier, tactile_verifier: replace the policy's components (paths).
+    verifier_camera: replace the camera its visual verifier scores.
     """
 
     policy_path: str = "checkpoints/vital_sim/wipe"

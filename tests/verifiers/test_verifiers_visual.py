@@ -242,3 +242,25 @@ def test_candidate_set_files_are_checked(tmp_path):
     assert len(both) == 6 and both.texts == sets.texts * 2
     with pytest.raises(KeyError, match="observation.images.wrist"):
         both.camera_frames("observation.images.wrist")
+
+
+def test_imagination_fidelity_compares_imagined_siblings_with_real_ones():
+    import numpy as np
+
+    from lerobot_vital.experiment.diagnostics import imagination_fidelity
+    from lerobot_vital.verifiers.candidates import CandidateSets
+
+    sets = _candidate_sets(torch.Generator().manual_seed(2), 4)
+    cam = "observation.images.front"
+    real = sets.frames[cam]
+    perfect = CandidateSets(sets.frames, sets.progress, sets.texts, sets.seeds, sets.steps, {cam: real.copy()})
+    f = imagination_fidelity(perfect, cam)
+    assert f["imagined_error"] == 0 and f["distance_corr"] == pytest.approx(1.0)
+    assert f["real_sibling_distance"] == f["imagined_sibling_distance"] > 0
+    # an imagination that draws every sibling alike tells them apart by nothing
+    alike = np.repeat(real[:, :1], real.shape[1], axis=1)
+    blind = CandidateSets(sets.frames, sets.progress, sets.texts, sets.seeds, sets.steps, {cam: alike})
+    f = imagination_fidelity(blind, cam)
+    assert f["imagined_sibling_distance"] == 0 and f["imagined_error"] > 0 and np.isnan(f["distance_corr"])
+    with pytest.raises(KeyError, match="imagined"):
+        imagination_fidelity(sets, cam)
