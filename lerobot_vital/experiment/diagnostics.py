@@ -228,7 +228,7 @@ class OracleSteerer:
             raise ValueError(f"OracleSteerer wraps a visual_lookahead steerer, got mode={steerer.mode!r}")
         self.steerer, self.scorer, self.edit, self.outcome = steerer, scorer, edit, outcome
         self.records: list[dict] = []
-        self.frames: list[tuple[str, dict[str, np.ndarray]]] = []
+        self.frames: list[tuple[str, dict[str, np.ndarray], dict[str, np.ndarray]]] = []
 
     def __call__(self, history, raw_observation, visual_texts, tactile_texts, generator=None, noise=None):
         steerer = self.steerer
