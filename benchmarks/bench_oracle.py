@@ -44,15 +44,13 @@ import torch
 
 from lerobot_vital.experiment.diagnostics import (
     ORACLE_SCORERS,
-    RecordingEnv,
     add_common_arguments,
     cell,
-    component_overrides,
-    load_steered,
+    goal_hold_progress,
+    load_oracle,
     oracle_episode,
-    policy_image_size,
     print_markdown_table,
-    stage_progress,
+    ranking_rows,
     summarise_oracle,
     write_json,
     write_results,
@@ -106,27 +104,18 @@ def print_tables(task: str, results: dict) -> None:
         "rank correlation",
         "its pick's shortfall",
     ]
-    rows = []
-    for variant, r in results.items():
-        s = r["summary"]
-        if "ranked_steps" not in s:
-            continue
-        for name, part in [("all", s), *s.get("stages", {}).items()]:
-            rows.append(
-                [
-                    f"{variant}, {name}",
-                    part["ranked_steps"],
-                    cell(part["progress_spread"], ".3f"),
-                    f"{part['rho_score_progress']:+.2f} ± {part['rho_score_progress_se']:.2f}",
-                    f"{part['verifier_pick_gap']:.3f} ± {part['verifier_pick_gap_se']:.3f}",
-                ]
-            )
+    rows = [
+        [f"{variant}, {name}", *cells]
+        for variant, r in results.items()
+        if "ranked_steps" in r["summary"]
+        for name, *cells in ranking_rows(r["summary"])
+    ]
     print_markdown_table(header, rows)
 
 
 def from_json(args) -> None:
     merged, head = merge_runs(args.from_json)
-    split = stage_progress(head["task"])
+    split = goal_hold_progress(head["task"])
     results = {
         v: {**d, "summary": summarise_oracle(d["episodes"], d["steps"], split)} for v, d in merged.items()
     }
@@ -167,13 +156,8 @@ def main() -> None:
     torch.set_num_threads(args.threads)
 
     from lerobot_vital.envs.tasks import GOALS
-    from lerobot_vital.envs.vital_sim_env import VitalSimEnv
 
-    overrides = component_overrides(args)
-    policy, pre, post = load_steered(args.policy_path, "visual_lookahead", **overrides)
-    size = policy_image_size(policy)
-    env = RecordingEnv(VitalSimEnv(args.task, "random", size))
-    branch_env = VitalSimEnv(args.task, "random", size)
+    policy, pre, post, env, branch_env = load_oracle(args)
     results, start_time = {}, time.perf_counter()
     for variant, (scorer, edit) in variants.items():
         episodes, records = [], []
@@ -193,7 +177,7 @@ def main() -> None:
         if writer is not None:
             path = writer.build().save(f"{args.save_candidates}.{variant}.npz")
             print(f"wrote {len(writer)} candidate sets to {path}")
-        summary = summarise_oracle(episodes, records, stage_progress(args.task))
+        summary = summarise_oracle(episodes, records, goal_hold_progress(args.task))
         results[variant] = {"summary": summary, "episodes": episodes, "steps": records}
     print_tables(args.task, results)
     write_results(

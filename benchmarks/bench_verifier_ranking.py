@@ -28,10 +28,10 @@ import numpy as np
 import torch
 
 from lerobot_vital.experiment.diagnostics import (
-    cell,
+    goal_hold_progress,
     imagination_fidelity,
     print_markdown_table,
-    stage_progress,
+    ranking_rows,
     staged_ranking,
     write_json,
 )
@@ -39,17 +39,20 @@ from lerobot_vital.verifiers import load_visual_verifier
 from lerobot_vital.verifiers.candidates import CandidateSets, rank_candidates, score_candidates
 
 
-def verifier_scores(spec: str, sets: CandidateSets, source: str) -> tuple[np.ndarray, list[str]]:
-    """(S, N) scores of ``spec`` (``path[@camera]`` joined by ``+``, averaged) of the ``source`` frames, and
-    the cameras it used."""
-    parts, cameras = [], []
+def load_spec(spec: str) -> list[tuple]:
+    """(verifier, camera) of each ``path[@camera]`` of ``spec`` (joined by ``+``); the camera defaults to the
+    one the verifier was trained on."""
+    parts = []
     for item in spec.split("+"):
         path, _, camera = item.partition("@")
         verifier = load_visual_verifier(path)
-        camera = camera or getattr(verifier.config, "image_key", "observation.images.front")
-        parts.append(score_candidates(sets, verifier.score, camera, source))
-        cameras.append(camera)
-    return np.mean(parts, axis=0), cameras
+        parts.append((verifier, camera or getattr(verifier.config, "image_key", "observation.images.front")))
+    return parts
+
+
+def spec_scores(parts: list[tuple], sets: CandidateSets, source: str) -> np.ndarray:
+    """(S, N) scores of the ``source`` frames, averaged over the spec's verifiers."""
+    return np.mean([score_candidates(sets, v.score, camera, source) for v, camera in parts], axis=0)
 
 
 def main() -> None:
@@ -66,15 +69,16 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     sets = CandidateSets.load(args.candidates)
-    split = stage_progress(args.task)
+    split = goal_hold_progress(args.task)
     sources = [s for s, frames in sets.sources().items() if frames]
     results: dict[str, dict] = {}
     for spec in args.verifiers:
+        parts = load_spec(spec)
         for source in sources:
             start = time.perf_counter()
-            scores, cameras = verifier_scores(spec, sets, source)
+            scores = spec_scores(parts, sets, source)
             results.setdefault(spec, {})[source] = {
-                "cameras": cameras,
+                "cameras": [camera for _, camera in parts],
                 "seconds": time.perf_counter() - start,
                 **staged_ranking(rank_candidates(scores, sets.progress), split),
             }
@@ -88,22 +92,12 @@ def main() -> None:
         "its pick's shortfall",
     ]
     header.append("random pick's shortfall")
-    rows = []
-    for spec, by_source in results.items():
-        for source, r in by_source.items():
-            for name, part in [("all", r), *r.get("stages", {}).items()]:
-                rows.append(
-                    [
-                        spec,
-                        source,
-                        name,
-                        part["ranked_steps"],
-                        cell(part["progress_spread"], ".3f"),
-                        f"{part['rho_score_progress']:+.2f} ± {part['rho_score_progress_se']:.2f}",
-                        f"{part['verifier_pick_gap']:.3f} ± {part['verifier_pick_gap_se']:.3f}",
-                        cell(part["random_pick_gap"], ".3f"),
-                    ]
-                )
+    rows = [
+        [spec, source, *row]
+        for spec, by_source in results.items()
+        for source, r in by_source.items()
+        for row in ranking_rows(r, random_pick=True)
+    ]
     print(f"\n{len(sets)} steering steps x {sets.progress.shape[1]} candidates from {args.candidates}")
     print_markdown_table(header, rows)
     fidelity = {cam: imagination_fidelity(sets, cam) for cam in sets.cameras if cam in sets.imagined}

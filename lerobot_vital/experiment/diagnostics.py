@@ -262,6 +262,20 @@ class OracleSteerer:
         return result
 
 
+def load_oracle(args, episode_length: int | None = None) -> tuple:
+    """What :func:`oracle_episode` runs on, from a benchmark's or a recorder's arguments (``policy_path``,
+    ``task`` and the :func:`component_overrides`): (policy in visual-lookahead mode, preprocessor,
+    postprocessor, a :class:`RecordingEnv` and the env candidates are executed on), the envs at the policy's
+    image size."""
+    from lerobot_vital.envs.vital_sim_env import VitalSimEnv
+
+    policy, pre, post = load_steered(args.policy_path, "visual_lookahead", **component_overrides(args))
+    size = policy_image_size(policy)
+    env = RecordingEnv(VitalSimEnv(args.task, "random", size, episode_length=episode_length))
+    branch_env = VitalSimEnv(args.task, "random", size, episode_length=episode_length)
+    return policy, pre, post, env, branch_env
+
+
 def oracle_episode(
     env: RecordingEnv,
     branch_env,
@@ -349,7 +363,24 @@ def staged_ranking(records: list[dict], stage_progress: float | None = None) -> 
     return out
 
 
-def stage_progress(task: str) -> float | None:
+def ranking_rows(ranking: dict, random_pick: bool = False) -> list[list]:
+    """Table rows of a :func:`staged_ranking`, all steps then each stage: its name, steps, the candidates'
+    progress spread, the rank correlation and the verifier's pick's shortfall (+- s.e.), and with
+    ``random_pick`` a random pick's shortfall."""
+    rows = []
+    for name, part in [("all", ranking), *ranking.get("stages", {}).items()]:
+        row = [
+            name,
+            part["ranked_steps"],
+            cell(part["progress_spread"], ".3f"),
+            f"{part['rho_score_progress']:+.2f} ± {part['rho_score_progress_se']:.2f}",
+            f"{part['verifier_pick_gap']:.3f} ± {part['verifier_pick_gap_se']:.3f}",
+        ]
+        rows.append(row + [cell(part["random_pick_gap"], ".3f")] if random_pick else row)
+    return rows
+
+
+def goal_hold_progress(task: str) -> float | None:
     """The progress at which a task's object is held at its goal region (wiping only)."""
     if task != "wipe":
         return None

@@ -89,23 +89,11 @@ _WORKER: dict = {}
 def _init_worker(cfg: RecordCandidatesConfig) -> None:
     import torch
 
-    from lerobot_vital.envs.vital_sim_env import VitalSimEnv
-    from lerobot_vital.experiment.diagnostics import (
-        RecordingEnv,
-        component_overrides,
-        load_steered,
-        policy_image_size,
-    )
+    from lerobot_vital.experiment.diagnostics import load_oracle
 
     torch.set_num_threads(cfg.torch_threads)
-    policy, pre, post = load_steered(cfg.policy_path, "visual_lookahead", **component_overrides(cfg))
-    size = policy_image_size(policy)
-    length = cfg.episode_length
-    envs = (
-        RecordingEnv(VitalSimEnv(cfg.task, "random", size, episode_length=length)),
-        VitalSimEnv(cfg.task, "random", size, episode_length=length),
-    )
-    _WORKER.update(cfg=cfg, policy=(policy, pre, post), envs=envs)
+    policy, pre, post, env, branch_env = load_oracle(cfg, cfg.episode_length)
+    _WORKER.update(cfg=cfg, policy=(policy, pre, post), envs=(env, branch_env))
 
 
 def _record_episode(job: tuple[int, int]) -> dict:

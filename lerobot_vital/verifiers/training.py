@@ -303,7 +303,7 @@ def train_progress_model(
     scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=max(steps, 1), eta_min=lr * 0.05)
     generator = torch.Generator().manual_seed(seed)
     torch.manual_seed(seed)
-    model.set_text_vocabulary(sorted(set(samples.texts) | (set(candidates.texts) if pools else set())))
+    model.set_text_vocabulary(samples.texts + (candidates.texts if pools else []))
     model.train()
     losses = []
     bar = tqdm(range(steps), desc="progress model", disable=not show_progress)

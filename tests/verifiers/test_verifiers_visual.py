@@ -253,7 +253,9 @@ def test_imagination_fidelity_compares_imagined_siblings_with_real_ones():
     sets = _candidate_sets(torch.Generator().manual_seed(2), 4)
     cam = "observation.images.front"
     real = sets.frames[cam]
-    perfect = CandidateSets(sets.frames, sets.progress, sets.texts, sets.seeds, sets.steps, {cam: real.copy()})
+    perfect = CandidateSets(
+        sets.frames, sets.progress, sets.texts, sets.seeds, sets.steps, {cam: real.copy()}
+    )
     f = imagination_fidelity(perfect, cam)
     assert f["imagined_error"] == 0 and f["distance_corr"] == pytest.approx(1.0)
     assert f["real_sibling_distance"] == f["imagined_sibling_distance"] > 0

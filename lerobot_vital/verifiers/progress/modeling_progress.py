@@ -218,6 +218,13 @@ class VitalProgressRewardModel(PreTrainedRewardModel, VisualVerifier):
                 weights.append(self.config.negative_weight * rival_weight[i : i + 1])
         return self.loss_on_samples(frames[idx], all_texts, torch.cat(targets), torch.cat(weights))
 
+    def _training_logits(self, frames: Tensor, texts: list[str]) -> Tensor:
+        """:meth:`logits`, with the augmentations when training."""
+        frames = self._prepare(frames)
+        if self.training and self.config.augment:
+            frames = augment_frames(frames, self.config)
+        return self.net(frames, self.embed_texts(texts))
+
     def loss_on_samples(
         self, frames: Tensor, texts: list[str], targets: Tensor, weights: Tensor | None = None
     ) -> tuple[Tensor, dict[str, Any]]:
@@ -226,10 +233,7 @@ class VitalProgressRewardModel(PreTrainedRewardModel, VisualVerifier):
         device = next(self.net.parameters()).device
         targets = targets.to(device, torch.float32).clamp(0, 1)
         weights = torch.ones_like(targets) if weights is None else weights.to(device, torch.float32)
-        frames = self._prepare(frames)
-        if self.training and self.config.augment:
-            frames = augment_frames(frames, self.config)
-        logits = self.net(frames, self.embed_texts(texts))  # (N, 2)
+        logits = self._training_logits(frames, texts)  # (N, 2)
         success = (targets >= self.config.success_threshold).float()
         bce = nn.functional.binary_cross_entropy_with_logits
         per_sample = bce(logits[:, 0], targets, reduction="none") + 0.5 * bce(
@@ -251,11 +255,8 @@ class VitalProgressRewardModel(PreTrainedRewardModel, VisualVerifier):
         m, n = progress.shape
         if frames.shape[:2] != (m, n):
             raise ValueError(f"frames {tuple(frames.shape)} do not match progress {tuple(progress.shape)}")
-        x = self._prepare(frames.reshape(m * n, *frames.shape[2:]))
-        if self.training and self.config.augment:
-            x = augment_frames(x, self.config)
-        text = self.embed_texts([t for t in texts for _ in range(n)])
-        logit = self.net(x, text)[:, 0].reshape(m, n)
+        flat = frames.reshape(m * n, *frames.shape[2:])
+        logit = self._training_logits(flat, [t for t in texts for _ in range(n)])[:, 0].reshape(m, n)
         progress = progress.to(logit.device, torch.float32)
         better = (progress[:, :, None] - progress[:, None, :]) > margin  # (M, N, N): i made more than j
         diff = logit[:, :, None] - logit[:, None, :]
