@@ -13,6 +13,11 @@ the verifier's pick makes than the best candidate, and what a random pick loses.
 well the imagined frames separate the candidates: the siblings' distance from each other, real and
 imagined, the imagined frames' error, and how the two distance patterns correlate.
 
+``--world_models`` (sets recorded with their branches) imagines the same candidates again with each world
+model given, from the stored observation and each candidate's executed actions (``reimagine``): the world
+model alone, without the policy's second chunk sampled on an imagined frame, and any world model on the
+same candidates.
+
     python benchmarks/bench_verifier_ranking.py \\
         --candidates=benchmarks/results/diagnostics/candidates_wipe.verifier+edit.npz \\
         --verifiers checkpoints/vital_sim/wipe/visual_verifier outputs/wrist+outputs/front
@@ -21,6 +26,7 @@ imagined, the imagined frames' error, and how the two distance patterns correlat
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 from pathlib import Path
 
@@ -32,6 +38,7 @@ from lerobot_vital.experiment.diagnostics import (
     imagination_fidelity,
     print_markdown_table,
     ranking_rows,
+    reimagine,
     staged_ranking,
     write_json,
 )
@@ -61,6 +68,9 @@ def main() -> None:
     )
     parser.add_argument("--candidates", nargs="+", required=True, help="candidate-set .npz files")
     parser.add_argument("--verifiers", nargs="+", required=True, help="path[@camera][+path[@camera]...]")
+    parser.add_argument(
+        "--world_models", nargs="*", default=[], help="world models that imagine the candidates again"
+    )
     parser.add_argument("--task", default="wipe", help="sets the stage split")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument(
@@ -70,14 +80,25 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     sets = CandidateSets.load(args.candidates)
     split = goal_hold_progress(args.task)
-    sources = [s for s, frames in sets.sources().items() if frames]
+    # frame source -> (the sets whose ``source`` frames are scored, that source)
+    views = {s: (sets, s) for s, frames in sets.sources().items() if frames}
+    for path in args.world_models:
+        from lerobot_vital.world_model import VitalWorldModel
+
+        start = time.perf_counter()
+        imagined = reimagine(sets, VitalWorldModel.from_pretrained(path).eval())
+        print(
+            f"{path} imagined {len(sets)} x {sets.progress.shape[1]} candidates in "
+            f"{time.perf_counter() - start:.0f} s"
+        )
+        views[f"re-imagined by {path}"] = (dataclasses.replace(sets, imagined=imagined), "imagined")
     results: dict[str, dict] = {}
     for spec in args.verifiers:
         parts = load_spec(spec)
-        for source in sources:
+        for name, (view, source) in views.items():
             start = time.perf_counter()
-            scores = spec_scores(parts, sets, source)
-            results.setdefault(spec, {})[source] = {
+            scores = spec_scores(parts, view, source)
+            results.setdefault(spec, {})[name] = {
                 "cameras": [camera for _, camera in parts],
                 "seconds": time.perf_counter() - start,
                 **staged_ranking(rank_candidates(scores, sets.progress), split),
@@ -100,12 +121,18 @@ def main() -> None:
     ]
     print(f"\n{len(sets)} steering steps x {sets.progress.shape[1]} candidates from {args.candidates}")
     print_markdown_table(header, rows)
-    fidelity = {cam: imagination_fidelity(sets, cam) for cam in sets.cameras if cam in sets.imagined}
+    fidelity = {
+        f"{cam}, {name}": imagination_fidelity(view, cam)
+        for name, (view, source) in views.items()
+        if source == "imagined"
+        for cam in view.cameras
+        if cam in view.imagined
+    }
     if fidelity:
         print("\nthe imagined final frames against the real ones (mean absolute pixel difference, [0, 1])")
         print_markdown_table(
             [
-                "camera",
+                "camera, frames",
                 "real siblings apart",
                 "imagined siblings apart",
                 "imagined vs real",
@@ -129,6 +156,7 @@ def main() -> None:
             "num_steps": len(sets),
             "num_candidates": int(sets.progress.shape[1]),
             "seeds": sorted({int(s) for s in sets.seeds}),
+            "world_models": args.world_models,
             "verifiers": results,
             "imagination_fidelity": fidelity,
         },

@@ -26,7 +26,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from lerobot_vital.verifiers.candidates import CandidateSets, CandidateSetWriter, frame_uint8
+from lerobot_vital.verifiers.candidates import (
+    CandidateSets,
+    CandidateSetWriter,
+    frame_uint8,
+    observation_arrays,
+    stored_observation,
+)
 
 #: on_steer(prefix (executed raw actions so far), last_steering dict of the policy)
 SteerCallback = Callable[[list[np.ndarray], dict], None]
@@ -145,20 +151,26 @@ def run_steered_episode(
             return prefix, info
 
 
-def lookahead_outcome(policy, pre, post, env, seed, goal, prefix, chunk, text, gen, cameras=()) -> dict:
+def lookahead_outcome(
+    policy, pre, post, env, seed, goal, prefix, chunk, text, gen, cameras=(), branch_keys=()
+) -> dict:
     """What one candidate really does over the lookahead, as the world model imagines it: rebuild the
     state after ``prefix``, execute ``chunk`` (1, n, A normalised), then one chunk the base policy samples
     (noise from ``gen``) on the real observations it led to. Returns the visual verifier's score of the real
     final frame under ``text`` and the simulator's outcome (goal progress, object held, visual success, and
     for wiping the erased share of what contact success needs); with ``cameras``, also ``frames``: each
-    camera's real final frame, (3, H, W) uint8."""
+    camera's real final frame, (3, H, W) uint8; with ``branch_keys`` (the world model's observation keys),
+    also ``branch``: the executed raw actions (L, A), the observation of those keys after the first chunk
+    (``mid``) and at the end (``end``), and whether the lookahead ran to its end (``complete``; else the
+    actions are padded with the last one)."""
     from lerobot_vital.envs.branching import execute, replay
     from lerobot_vital.scripts.record_sim import observation_batch
 
     sampler, camera = policy.sampler, policy.config.verifier_camera
     _, start = replay(env, seed, goal, prefix)
-    first = execute(env, to_raw_actions(post, chunk), start)
-    branch = first
+    first_actions = to_raw_actions(post, chunk)
+    first = execute(env, first_actions, start)
+    branch, executed = first, [first_actions[: len(first.infos)]]
     if not first.ended:
         obs = first.observations[-sampler.n_obs_steps :]
         batches = [pre(observation_batch(o, env.task_description)) for o in obs]
@@ -166,7 +178,9 @@ def lookahead_outcome(policy, pre, post, env, seed, goal, prefix, chunk, text, g
         with torch.inference_mode():
             cond = sampler.global_cond(history)
             second = sampler.sample(cond, sampler.randn(1, gen, cond.device, cond.dtype))
-        branch = execute(env, to_raw_actions(post, sampler.executed(second)), first.infos[-1])
+        second_actions = to_raw_actions(post, sampler.executed(second))
+        branch = execute(env, second_actions, first.infos[-1])
+        executed.append(second_actions[: len(branch.infos)])
     last_obs, info = branch.observations[-1], branch.infos[-1]
     batch = observation_batch(last_obs, env.task_description)
     with torch.inference_mode():
@@ -180,6 +194,16 @@ def lookahead_outcome(policy, pre, post, env, seed, goal, prefix, chunk, text, g
     }
     if cameras:
         out["frames"] = {k: frame_uint8(batch[k]) for k in cameras}
+    if branch_keys:
+        actions = np.concatenate(executed).astype(np.float32)
+        length = 2 * len(first_actions)
+        mid = observation_batch(first.observations[-1], env.task_description)
+        out["branch"] = {
+            "mid": observation_arrays(mid, branch_keys),
+            "end": observation_arrays(batch, branch_keys),
+            "actions": np.concatenate([actions, np.repeat(actions[-1:], length - len(actions), axis=0)]),
+            "complete": len(actions) == length,
+        }
     return out
 
 
@@ -218,7 +242,8 @@ class OracleSteerer:
     model and verifier). ``outcome(chunk, text)`` returns a candidate's real outcome
     (:func:`lookahead_outcome`). One env at a time; ``records`` holds one entry per steering step, and
     ``frames`` one per oracle step where the outcomes carry frames: (visual objective, camera -> the real
-    final frames (N, 3, H, W) uint8, camera -> the world model's imagined ones).
+    final frames (N, 3, H, W) uint8, camera -> the world model's imagined ones, and where the outcomes carry
+    their branches the step's :class:`~lerobot_vital.verifiers.candidates.Branches` entries, else None).
     """
 
     def __init__(self, steerer, scorer: str, edit: bool, outcome: Callable[..., dict]) -> None:
@@ -228,7 +253,7 @@ class OracleSteerer:
             raise ValueError(f"OracleSteerer wraps a visual_lookahead steerer, got mode={steerer.mode!r}")
         self.steerer, self.scorer, self.edit, self.outcome = steerer, scorer, edit, outcome
         self.records: list[dict] = []
-        self.frames: list[tuple[str, dict[str, np.ndarray], dict[str, np.ndarray]]] = []
+        self.frames: list[tuple[str, dict[str, np.ndarray], dict[str, np.ndarray], dict | None]] = []
 
     def __call__(self, history, raw_observation, visual_texts, tactile_texts, generator=None, noise=None):
         steerer = self.steerer
@@ -238,15 +263,33 @@ class OracleSteerer:
         record = {"imagined_choice": result.chosen[0]}
         if self.scorer != "imagined":
             n = result.candidates.shape[0]
-            outcomes = [self.outcome(result.candidates[i : i + 1], visual_texts[0]) for i in range(n)]
+            # each candidate's executed chunk, as the world model imagines it (not its whole horizon)
+            chunks = steerer.sampler.executed(result.candidates)
+            outcomes = [self.outcome(chunks[i : i + 1], visual_texts[0]) for i in range(n)]
             frames = [o.pop("frames") for o in outcomes if "frames" in o]
+            branches = [o.pop("branch") for o in outcomes if "branch" in o]
             if frames:
                 stacked = {k: np.stack([f[k] for f in frames]) for k in frames[0]}
                 imagined = {}
                 if result.imagined is not None:
                     decoded = steerer.world_model.decode(result.imagined, keys=list(stacked))
                     imagined = {k: np.stack([frame_uint8(f) for f in decoded[k]]) for k in stacked}
-                self.frames.append((visual_texts[0], stacked, imagined))
+                branch = None
+                if branches:
+                    wm = steerer.world_model
+                    keys = list(branches[0]["mid"])
+                    branch = {
+                        "start": observation_arrays(raw_observation, keys),
+                        **{
+                            p: {k: np.stack([b[p][k] for b in branches]) for k in keys}
+                            for p in ("mid", "end")
+                        },
+                        "actions": np.stack([b["actions"] for b in branches]),
+                        "complete": np.asarray([b["complete"] for b in branches]),
+                    }
+                    if wm.state_key not in keys:
+                        raise KeyError(f"branch keys {keys} lack the world model's state {wm.state_key!r}")
+                self.frames.append((visual_texts[0], stacked, imagined, branch))
             if self.scorer == "progress":
                 keys = [(o["progress"], o["real_score"]) for o in outcomes]
             else:
@@ -292,13 +335,16 @@ def oracle_episode(
     each candidate executed for real on ``branch_env``. Returns the episode's outcome and the per-step
     records (step, the world model's choice, the oracle's, every candidate's real outcome). With
     ``candidate_sets`` (and a scorer that executes the candidates), every step's candidates - their real
-    and imagined final frames of the base policy's cameras and their real progress - are added to it."""
+    and imagined final frames of the base policy's cameras, their real progress and their branches in the
+    world model's observation keys - are added to it."""
     cameras = tuple(policy.sampler.image_keys) if candidate_sets is not None else ()
+    wm = policy.world_model
+    branch_keys = (*wm.image_keys, wm.state_key) if candidate_sets is not None else ()
 
     def outcome(chunk, text):
         gen = torch.Generator().manual_seed(seed * 1000 + len(env.prefix))
         return lookahead_outcome(
-            policy, pre, post, branch_env, seed, goal, env.prefix, chunk, text, gen, cameras
+            policy, pre, post, branch_env, seed, goal, env.prefix, chunk, text, gen, cameras, branch_keys
         )
 
     steerer = policy.steerer
@@ -312,9 +358,9 @@ def oracle_episode(
         policy.steerer = steerer
     if candidate_sets is not None:
         oracle_steps = [(s, r) for s, r in zip(steps, oracle.records, strict=True) if "outcomes" in r]
-        for (step, record), (text, frames, imagined) in zip(oracle_steps, oracle.frames, strict=True):
+        for (step, record), (text, frames, imagined, branch) in zip(oracle_steps, oracle.frames, strict=True):
             progress = [o["progress"] for o in record["outcomes"]]
-            candidate_sets.add(frames, progress, text, seed, step, imagined)
+            candidate_sets.add(frames, progress, text, seed, step, imagined, branch)
     episode = {
         "seed": seed,
         "goal": goal,
@@ -436,6 +482,43 @@ def imagination_fidelity(sets: CandidateSets, camera: str) -> dict:
     out: dict = {"steps": s}
     for key, values in rows.items():
         out[key], out[key + "_se"] = mean_se(values)
+    return out
+
+
+@torch.no_grad()
+def reimagine(
+    sets: CandidateSets, world_model, cameras: list[str] | None = None, batch_steps: int = 8
+) -> dict:
+    """Imagine every candidate's final frames again with ``world_model``, from the stored observation at the
+    steering step and the candidate's *executed* actions (sets recorded with their branches): camera ->
+    (S, N, 3, H, W) uint8. Unlike the recorded imagination, whose second chunk the policy samples on an
+    imagined frame, this measures the world model alone, so any world model can be compared on the same
+    candidates without the simulator."""
+    branches = sets.branches
+    if branches is None:
+        raise ValueError("these candidate sets were recorded without their branches; record them again")
+    wm = world_model
+    cameras = list(sets.cameras if cameras is None else cameras)
+    missing = sorted({*wm.image_keys, wm.state_key} - set(branches.keys))
+    if missing:
+        raise KeyError(f"the branches lack the world model's keys {missing}; they have {branches.keys}")
+    length, f = branches.actions.shape[2], wm.block_size
+    if length % f:
+        raise ValueError(f"branches of {length} actions are not whole blocks of {f}")
+    s, n = sets.progress.shape
+    out = {cam: np.zeros((s, n, *sets.frames[cam].shape[2:]), np.uint8) for cam in cameras}
+    keys = [*wm.image_keys, wm.state_key]
+    for lo in range(0, s, batch_steps):
+        hi = min(lo + batch_steps, s)
+        obs = stored_observation({k: branches.start[k][lo:hi] for k in keys})
+        z = {k: v.repeat_interleave(n, dim=0) for k, v in wm.encode(obs).items()}
+        actions = torch.from_numpy(branches.actions[lo:hi]).float().flatten(0, 1)  # (M * N, L, A)
+        for j in range(0, length, f):
+            z = wm.step(z, actions[:, j : j + f])
+        decoded = wm.decode(z, keys=cameras)
+        for cam in cameras:
+            frames = (decoded[cam].clamp(0, 1) * 255).round().to(torch.uint8).numpy()
+            out[cam][lo:hi] = frames.reshape(hi - lo, n, *frames.shape[1:])
     return out
 
 

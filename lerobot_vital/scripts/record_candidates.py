@@ -145,9 +145,8 @@ def record_candidates(cfg: RecordCandidatesConfig) -> list[dict]:
     return done
 
 
-@draccus.wrap()
-def _main(cfg: RecordCandidatesConfig) -> None:
-    record_candidates(cfg)
+def _main() -> None:
+    record_candidates(draccus.parse(config_class=RecordCandidatesConfig))
 
 
 def main() -> None:

@@ -11,7 +11,12 @@ simulator again (``benchmarks/bench_verifier_ranking.py``), and which the progre
 
 One ``.npz`` file per run (numpy arrays, no pickles): ``frames.<camera>`` and ``imagined.<camera>`` (S, N,
 3, H, W) uint8, ``progress`` (S, N) float32, ``text`` (S,) the visual objective, ``seed`` and ``step`` (S,)
-int64.
+int64. Sets recorded with their branches (:class:`Branches`) also hold what any world model needs to imagine
+the same candidates again and to train on them: ``start.<key>`` (S, ...) the world model's observation at
+the steering step, ``actions`` (S, N, L, A) float32 each candidate's executed raw actions over the
+lookahead, ``mid.<key>`` and ``end.<key>`` (S, N, ...) its real observation after the first chunk and at
+the end (images uint8 (3, H, W), the state float32), and ``complete`` (S, N) bool, false where the episode
+ended inside the lookahead (its actions are then padded with the last one).
 """
 
 from __future__ import annotations
@@ -27,6 +32,85 @@ from torch import Tensor
 #: which frames of a candidate: its ``real`` final frame after the lookahead, or the world model's
 #: ``imagined`` one; stored under these prefixes
 SOURCES = {"real": "frames.", "imagined": "imagined."}
+#: where a branch's observations are stored: at the steering step (``start``, one per step), after the
+#: first chunk (``mid``) and at the end of the lookahead (``end``, one per candidate)
+BRANCH_POINTS = ("start", "mid", "end")
+
+
+@dataclass
+class Branches:
+    """Each candidate's real branch over the lookahead, in the world model's raw units: ``start`` key ->
+    (S, ...), ``mid`` and ``end`` key -> (S, N, ...) (images (3, H, W) uint8, the state float32), ``actions``
+    (S, N, L, A) float32 and ``complete`` (S, N) bool."""
+
+    start: dict[str, np.ndarray]
+    mid: dict[str, np.ndarray]
+    end: dict[str, np.ndarray]
+    actions: np.ndarray
+    complete: np.ndarray
+
+    def __post_init__(self) -> None:
+        s, n = self.complete.shape
+        if self.actions.ndim != 4 or self.actions.shape[:2] != (s, n):
+            raise ValueError(f"actions: shape {self.actions.shape}, expected ({s}, {n}, L, A)")
+        if set(self.start) != set(self.mid) or set(self.mid) != set(self.end):
+            raise ValueError(
+                f"branch keys differ: start {sorted(self.start)}, mid {sorted(self.mid)}, end {sorted(self.end)}"
+            )
+        for point in BRANCH_POINTS:
+            lead = (s,) if point == "start" else (s, n)
+            for key, v in getattr(self, point).items():
+                if v.shape[: len(lead)] != lead:
+                    raise ValueError(f"{point}.{key}: shape {v.shape}, expected {lead} first")
+
+    @property
+    def keys(self) -> list[str]:
+        return sorted(self.start)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        out = {f"{point}.{k}": v for point in BRANCH_POINTS for k, v in getattr(self, point).items()}
+        return {**out, "actions": self.actions.astype(np.float32), "complete": self.complete.astype(bool)}
+
+    @classmethod
+    def from_arrays(cls, z, where: str) -> Branches | None:
+        """The branches stored in an open ``.npz`` (None when it has none)."""
+        if "actions" not in z.files:
+            return None
+        if "complete" not in z.files:
+            raise KeyError(f"{where}: has branch actions but no 'complete'")
+        points = [{k[len(p) + 1 :]: z[k] for k in z.files if k.startswith(p + ".")} for p in BRANCH_POINTS]
+        return cls(*points, z["actions"], z["complete"])
+
+    @classmethod
+    def concat(cls, parts: list[Branches]) -> Branches:
+        return cls(
+            *(_concat([getattr(p, point) for p in parts]) for point in BRANCH_POINTS),
+            np.concatenate([p.actions for p in parts]),
+            np.concatenate([p.complete for p in parts]),
+        )
+
+
+def observation_arrays(observation: dict[str, Tensor], keys: Sequence[str]) -> dict[str, np.ndarray]:
+    """One raw observation (batch of one; images in [0, 1], possibly a window) -> key -> stored array:
+    images (3, H, W) uint8 (a window's last frame), anything else float32."""
+    out = {}
+    for key in keys:
+        v = observation[key]
+        if v.dim() >= 4:  # (1, 3, H, W) or (1, T, 3, H, W)
+            out[key] = frame_uint8(v.reshape(-1, *v.shape[-3:])[-1])
+        else:
+            out[key] = v.reshape(-1).float().cpu().numpy()
+    return out
+
+
+def stored_observation(arrays: dict[str, np.ndarray], keys: Sequence[str] | None = None) -> dict[str, Tensor]:
+    """Stored arrays key -> (M, ...) -> a raw world-model observation: images float in [0, 1]."""
+    keys = list(arrays) if keys is None else keys
+    out = {}
+    for key in keys:
+        v = torch.from_numpy(np.ascontiguousarray(arrays[key]))
+        out[key] = v.float() / 255.0 if v.dtype == torch.uint8 else v.float()
+    return out
 
 
 @dataclass
@@ -37,9 +121,12 @@ class CandidateSets:
     seeds: np.ndarray  # (S,) int64, the episode's env seed
     steps: np.ndarray  # (S,) int64, the env step the candidates start from
     imagined: dict[str, np.ndarray] = field(default_factory=dict)  # camera -> (S, N, 3, H, W) uint8
+    branches: Branches | None = None
 
     def __post_init__(self) -> None:
         s, n = self.progress.shape
+        if self.branches is not None and self.branches.complete.shape != (s, n):
+            raise ValueError(f"branches: {self.branches.complete.shape} candidates, expected ({s}, {n})")
         for source, frames in self.sources().items():
             for cam, f in frames.items():
                 if f.shape[:2] != (s, n) or f.dtype != np.uint8:
@@ -61,8 +148,10 @@ class CandidateSets:
         return list(self.frames)
 
     def layout(self) -> tuple:
-        """(real cameras, imagined cameras, candidates per step): what files must share to be joined."""
-        return sorted(self.frames), sorted(self.imagined), int(self.progress.shape[1])
+        """(real cameras, imagined cameras, candidates per step, branch keys): what files must share to be
+        joined."""
+        keys = None if self.branches is None else self.branches.keys
+        return sorted(self.frames), sorted(self.imagined), int(self.progress.shape[1]), keys
 
     def camera_frames(self, camera: str, where: str = "candidate sets", source: str = "real") -> np.ndarray:
         if source not in SOURCES:
@@ -80,6 +169,8 @@ class CandidateSets:
         arrays = {
             SOURCES[source] + cam: f for source, frames in self.sources().items() for cam, f in frames.items()
         }
+        if self.branches is not None:
+            arrays.update(self.branches.arrays())
         np.savez_compressed(
             tmp,
             progress=self.progress.astype(np.float32),
@@ -120,11 +211,13 @@ class CandidateSets:
                     {k[len(pre) :]: z[k] for k in z.files if k.startswith(pre)} for pre in SOURCES.values()
                 )
                 texts = [str(t) for t in z["text"]]
-                parts.append(cls(real, z["progress"], texts, z["seed"], z["step"], imagined))
+                branches = Branches.from_arrays(z, str(p))
+                parts.append(cls(real, z["progress"], texts, z["seed"], z["step"], imagined, branches))
         for p, part in zip(paths[1:], parts[1:], strict=True):
             if part.layout() != parts[0].layout():
                 raise ValueError(
-                    f"{p}: (cameras, imagined cameras, candidates) {part.layout()}, but {paths[0]} has "
+                    f"{p}: (cameras, imagined cameras, candidates, branch keys) {part.layout()}, but "
+                    f"{paths[0]} has "
                     f"{parts[0].layout()}"
                 )
         return cls(
@@ -134,6 +227,7 @@ class CandidateSets:
             np.concatenate([p.seeds for p in parts]),
             np.concatenate([p.steps for p in parts]),
             _concat([p.imagined for p in parts]),
+            None if parts[0].branches is None else Branches.concat([p.branches for p in parts]),
         )
 
 
@@ -151,6 +245,7 @@ class CandidateSetWriter:
     texts: list[str] = field(default_factory=list)
     seeds: list[int] = field(default_factory=list)
     steps: list[int] = field(default_factory=list)
+    branches: list[dict] = field(default_factory=list)
 
     def add(
         self,
@@ -160,10 +255,15 @@ class CandidateSetWriter:
         seed: int,
         step: int,
         imagined: dict[str, np.ndarray] | None = None,
+        branch: dict | None = None,
     ) -> None:
         """frames: camera -> (N, 3, H, W) uint8, the N candidates' real final frames; progress: (N,);
-        imagined: camera -> (N, 3, H, W) uint8, the world model's imagined final frames."""
+        imagined: camera -> (N, 3, H, W) uint8, the world model's imagined final frames; branch: the step's
+        :class:`Branches` entries (``start`` key -> array, ``mid`` / ``end`` key -> (N, ...), ``actions``
+        (N, L, A), ``complete`` (N,)), given at every step or at none."""
         imagined = imagined or {}
+        if self.texts and (branch is None) != (not self.branches):
+            raise ValueError("branches must be given at every step or at none")
         if self.texts and (set(frames), set(imagined)) != (set(self.frames), set(self.imagined)):
             raise ValueError(
                 f"cameras {sorted(frames)} / imagined {sorted(imagined)} differ from the earlier steps' "
@@ -176,6 +276,8 @@ class CandidateSetWriter:
         self.texts.append(text)
         self.seeds.append(int(seed))
         self.steps.append(int(step))
+        if branch is not None:
+            self.branches.append(branch)
 
     def __len__(self) -> int:
         return len(self.texts)
@@ -190,6 +292,20 @@ class CandidateSetWriter:
             np.asarray(self.seeds, np.int64),
             np.asarray(self.steps, np.int64),
             {k: np.stack(v) for k, v in self.imagined.items()},
+            self._branches(),
+        )
+
+    def _branches(self) -> Branches | None:
+        if not self.branches:
+            return None
+
+        def stack(point: str) -> dict[str, np.ndarray]:
+            return {k: np.stack([b[point][k] for b in self.branches]) for k in self.branches[0][point]}
+
+        return Branches(
+            *(stack(point) for point in BRANCH_POINTS),
+            np.stack([np.asarray(b["actions"], np.float32) for b in self.branches]),
+            np.stack([np.asarray(b["complete"], bool) for b in self.branches]),
         )
 
 

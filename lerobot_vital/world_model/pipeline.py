@@ -24,6 +24,7 @@ from lerobot_vital.world_model.model import VitalWorldModel
 from lerobot_vital.world_model.trainer import (
     AutoencoderTrainConfig,
     DynamicsTrainConfig,
+    branch_windows,
     seed_everything,
     split_episodes,
     train_autoencoder,
@@ -47,6 +48,12 @@ class TrainWorldModelConfig:
     cache: CacheConfig = field(default_factory=CacheConfig)
     autoencoder: AutoencoderTrainConfig = field(default_factory=AutoencoderTrainConfig)
     dynamics: DynamicsTrainConfig = field(default_factory=DynamicsTrainConfig)
+    #: start from this trained world model (a ``pretrained_model`` directory) instead of ``model``: its
+    #: encoders, decoders and normalisation stay as they are and only its dynamics trains on.
+    init_from: str | None = None
+    #: candidate sets recorded with their branches (``lerobot-vital-record-candidates``; files or
+    #: directories): the dynamics also trains on these sibling futures (``dynamics.branch_fraction``).
+    branches: list[str] = field(default_factory=list)
     #: whole episodes held out for validation / evaluation (paper 30).
     num_val_episodes: int = 30
     seed: int = 42
@@ -147,9 +154,15 @@ def run_training(cfg: TrainWorldModelConfig) -> tuple[VitalWorldModel, dict]:
         check_training_data(out, cfg.dataset_root, frames)
     train_eps, val_eps = split_episodes(frames.episode_index, cfg.num_val_episodes, cfg.seed)
 
-    model = VitalWorldModel(m).to(accelerator.device)
-    set_stats_from_frames(model, frames, train_eps)
-    trainable_enc = any(
+    if cfg.init_from:
+        model = VitalWorldModel.from_pretrained(cfg.init_from).to(accelerator.device)
+        missing = [k for k in model.image_keys if k not in m.image_keys]
+        if missing:
+            raise ValueError(f"init_from={cfg.init_from} encodes {missing}, which model.* does not cache")
+    else:
+        model = VitalWorldModel(m).to(accelerator.device)
+        set_stats_from_frames(model, frames, train_eps)
+    trainable_enc = not cfg.init_from and any(
         e is not None and e.trainable and not e.config.pretrained_path
         for e in (model.rgb_encoder, model.tactile_encoder)
     )
@@ -167,6 +180,17 @@ def run_training(cfg: TrainWorldModelConfig) -> tuple[VitalWorldModel, dict]:
         )
     latent_dir = build_latent_cache(model, frames, root, cfg.cache, accelerator)
     latents = load_latent_cache(latent_dir)
+    branches = None
+    if cfg.branches:
+        from lerobot_vital.verifiers.candidates import CandidateSets
+
+        sets = CandidateSets.load(cfg.branches)
+        if sets.branches is None:
+            raise ValueError(
+                f"branches={cfg.branches}: these candidate sets were recorded without their branches"
+            )
+        branches = branch_windows(model, sets.branches)
+        logger.info("%d candidate branches from %d steering steps", len(branches[1]), len(sets))
     val_fn = (
         (lambda: latent_rollout_errors(model, latents, frames, val_eps, 2, cfg.dynamics.val_windows))
         if val_eps
@@ -184,8 +208,9 @@ def run_training(cfg: TrainWorldModelConfig) -> tuple[VitalWorldModel, dict]:
         accelerator=accelerator,
         wandb_run=wandb_run,
         val_fn=val_fn,
+        branches=branches,
     )
-    if not trainable_enc:
+    if not trainable_enc and not cfg.init_from:
         ae_losses = train_autoencoder(
             model,
             frames,
@@ -205,6 +230,9 @@ def run_training(cfg: TrainWorldModelConfig) -> tuple[VitalWorldModel, dict]:
         "latent_cache": str(latent_dir),
         "final_autoencoder_loss": ae_losses[-1] if ae_losses else None,
         "final_dynamics_loss": dyn_losses[-1] if dyn_losses else None,
+        "init_from": cfg.init_from,
+        "branches": list(cfg.branches),
+        "num_branches": 0 if branches is None else len(branches[1]),
     }
     if val_eps:
         info["held_out"] = latent_rollout_errors(model, latents, frames, val_eps, 2, cfg.dynamics.val_windows)

@@ -66,6 +66,13 @@ class DynamicsTrainConfig:
     #: held-out latent rollout evaluation every this many steps (0 disables), on this many windows.
     val_every: int = 500
     val_windows: int = 256
+    #: with candidate branches given (``lerobot-vital-train-world-model --branches``), the share of steps
+    #: whose batch is drawn from them: sibling futures of the same state under different action chunks.
+    branch_fraction: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.branch_fraction <= 1:
+            raise ValueError(f"dynamics.branch_fraction must be in [0, 1], got {self.branch_fraction}")
 
 
 @dataclass
@@ -186,6 +193,57 @@ def gather_windows(
     return tokens, actions, states
 
 
+@torch.no_grad()
+def branch_windows(
+    model: VitalWorldModel, branches, batch_size: int = 64
+) -> tuple[list[Tensor], Tensor, Tensor]:
+    """Training windows from candidate branches (:class:`~lerobot_vital.verifiers.candidates.Branches`) that
+    ran to the end of their lookahead: each start, the real observation after every block of the
+    candidate's executed actions, encoded as at steering time. Same layout as :func:`gather_windows`:
+    tokens per key (M, k+1, P, D) float16, normalised actions (M, k, F*A), normalised states (M, k+1, S)."""
+    from lerobot_vital.verifiers.candidates import stored_observation
+
+    keys = [*model.image_keys, model.state_key]
+    missing = sorted(set(keys) - set(branches.keys))
+    if missing:
+        raise KeyError(
+            f"the candidate branches lack the world model's keys {missing}; they have {branches.keys}"
+        )
+    s, n, length, _ = branches.actions.shape
+    f = model.block_size
+    if length != 2 * f:
+        raise ValueError(f"branches of {length} actions: expected two blocks of {f} (the lookahead)")
+    rows = np.argwhere(branches.complete)  # (M, 2) step, candidate
+    if len(rows) == 0:
+        raise ValueError("no candidate branch ran to the end of its lookahead")
+    was_training = model.training
+    model.eval()
+    points = [
+        {k: branches.start[k][rows[:, 0]] for k in keys},
+        {k: branches.mid[k][rows[:, 0], rows[:, 1]] for k in keys},
+        {k: branches.end[k][rows[:, 0], rows[:, 1]] for k in keys},
+    ]
+    tokens: list[list[Tensor]] = [[] for _ in model.image_keys]
+    states = []
+    for point in points:
+        parts: list[list[Tensor]] = [[] for _ in model.image_keys]
+        for lo in range(0, len(rows), batch_size):
+            z = model.encode(stored_observation({k: v[lo : lo + batch_size] for k, v in point.items()}))
+            for i, key in enumerate(model.image_keys):
+                parts[i].append(z[key].half().cpu())
+        for i, part in enumerate(parts):
+            tokens[i].append(torch.cat(part))
+        states.append(torch.from_numpy(point[model.state_key]).float())
+    model.train(was_training)
+    actions = torch.from_numpy(branches.actions[rows[:, 0], rows[:, 1]]).float()  # (M, 2F, A)
+    actions = model.normalize_actions(actions).reshape(len(rows), 2, -1)
+    return (
+        [torch.stack(t, dim=1) for t in tokens],
+        actions,
+        model.normalize_state(torch.stack(states, dim=1)),
+    )
+
+
 class RolloutLoss(nn.Module):
     """Multi-step loss: unroll k blocks feeding predictions back; MSE at every step, all modalities + state."""
 
@@ -230,10 +288,12 @@ def train_dynamics(
     wandb_run=None,
     val_fn=None,
     stop_at: int | None = None,
+    branches: tuple[list[Tensor], Tensor, Tensor] | None = None,
 ) -> list[float]:
     """Train ``model.dynamics`` on cached latents; resumes from ``checkpoint_dir`` if it holds a checkpoint.
 
     ``stop_at`` ends this call after that step (saving a checkpoint), as a time-limited job would.
+    ``branches`` (:func:`branch_windows`): a ``config.branch_fraction`` of the steps trains on them.
     Returns the per-step training losses of this call.
     """
     accelerator = accelerator or _make_accelerator(amp)
@@ -281,10 +341,20 @@ def train_dynamics(
             break
         torch.manual_seed(seed * 1_000_003 + step * 97 + rank)  # dropout, reproducible across resumes
         gen = torch.Generator().manual_seed(seed * 7_919 + step * 31 + rank)
-        k = config.rollout_horizons[int(torch.randint(len(config.rollout_horizons), (1,), generator=gen))]
-        pool = starts_by_k[k]
-        starts = pool[torch.randint(len(pool), (config.batch_size,), generator=gen)]
-        tokens, actions, states = gather_windows(model, latents, frames, starts, k)
+        on_branches = branches is not None and float(torch.rand((), generator=gen)) < config.branch_fraction
+        if on_branches:
+            rows = torch.randint(len(branches[1]), (config.batch_size,), generator=gen)
+            tokens, actions, states = (
+                [t[rows].float() for t in branches[0]],
+                branches[1][rows],
+                branches[2][rows],
+            )
+            k = actions.shape[1]
+        else:
+            k = config.rollout_horizons[int(torch.randint(len(config.rollout_horizons), (1,), generator=gen))]
+            pool = starts_by_k[k]
+            starts = pool[torch.randint(len(pool), (config.batch_size,), generator=gen)]
+            tokens, actions, states = gather_windows(model, latents, frames, starts, k)
         if noiser is not None:
             mask_prob = config.max_mask_prob * step / max(1, config.steps - 1)
             actions = noiser(actions, mask_prob, gen)

@@ -307,6 +307,7 @@ def test_oracle_anchors_follow_the_simulator_and_the_imagined_one_is_vital(compo
     episode, records = oracle_episode(
         env, branch_env, look, pre, post, 7, "orange", "verifier", False, candidate_sets=writer
     )
+    oracle_prefix = np.stack(env.prefix)
     sets = CandidateSets.load(writer.build().save(tmp_path / "candidates.npz"))
     assert len(sets) == 2 and sets.cameras == list(look.sampler.image_keys)
     assert sets.frames[look.config.verifier_camera].shape == (2, 3, 3, SIZE, SIZE)
@@ -324,6 +325,42 @@ def test_oracle_anchors_follow_the_simulator_and_the_imagined_one_is_vital(compo
     look.steerer = recorder.steerer
     # (the first step's candidates are the same: later the oracle's anchors led elsewhere)
     np.testing.assert_allclose(imagined[0], recorder.results[0].visual_scores[0].numpy(), atol=2e-2)
+
+    # Their branches: the executed actions and the real observations the world model needs to imagine them
+    # again. The episode executed the anchor's first chunk, so the next step starts where its branch's first
+    # chunk ended, and the episode's first actions are the anchor's.
+    wm = look.world_model
+    branches = sets.branches
+    state = wm.state_key
+    assert branches.keys == sorted([*wm.image_keys, state])
+    # (the second step's lookahead ends with the 16-step episode, after its first chunk)
+    assert branches.actions.shape == (2, 3, 16, 7) and branches.complete.tolist() == [[True] * 3, [False] * 3]
+    np.testing.assert_array_equal(branches.actions[1, :, 8:], branches.actions[1, :, 7:8].repeat(8, axis=1))
+    assert branches.end[camera].shape == (2, 3, 3, SIZE, SIZE) and branches.end[camera].dtype == np.uint8
+    np.testing.assert_array_equal(branches.end[camera], sets.frames[camera])
+    choice = records[0]["choice"]
+    np.testing.assert_allclose(branches.actions[0, choice, :8], oracle_prefix[:8], atol=1e-6)
+    np.testing.assert_allclose(branches.mid[state][0, choice], branches.start[state][1], atol=1e-6)
+    np.testing.assert_array_equal(branches.mid[camera][0, choice], branches.start[camera][1])
+    # any world model imagines them again from those, offline
+    from lerobot_vital.experiment.diagnostics import reimagine
+    from lerobot_vital.verifiers.candidates import stored_observation
+
+    again = reimagine(sets, wm, batch_steps=1)
+    assert again[camera].shape == sets.frames[camera].shape
+    keys = [*wm.image_keys, state]
+    z = wm.encode(stored_observation({k: branches.start[k][1:2] for k in keys}))
+    actions = torch.from_numpy(branches.actions[1, 2:3])
+    z = wm.step(wm.step(z, actions[:, :8]), actions[:, 8:])
+    expected = (wm.decode(z, keys=[camera])[camera][0].clamp(0, 1) * 255).round().to(torch.uint8).numpy()
+    np.testing.assert_array_equal(again[camera][1, 2], expected)
+    # a set without branches cannot be joined to one with them, nor imagined again
+    bare = CandidateSets(sets.frames, sets.progress, sets.texts, sets.seeds, sets.steps, sets.imagined)
+    bare_path = bare.save(tmp_path / "bare.npz")
+    with pytest.raises(ValueError, match="branch keys"):
+        CandidateSets.load([tmp_path / "candidates.npz", bare_path])
+    with pytest.raises(ValueError, match="without their branches"):
+        reimagine(CandidateSets.load(bare_path), wm)
 
 
 class _Recorder:

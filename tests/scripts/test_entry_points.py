@@ -9,3 +9,16 @@ def test_bad_config_value_is_one_line_naming_the_field():
     last = proc.stderr.strip().splitlines()[-1]
     assert last.startswith("lerobot-vital-experiment: error:") and "tasks: unknown task 'cook'" in last
     assert "Traceback" not in proc.stderr
+
+
+def test_record_candidates_parses_its_arguments_and_names_a_bad_field(tmp_path):
+    """The console script itself (not only record_candidates()) reads its flags into its config."""
+    code = (
+        "import sys; sys.argv = ['x', '--output_dir=" + str(tmp_path) + "', '--scorer=bad']; "
+        "from lerobot_vital.scripts.record_candidates import main; main()"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 1
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith("lerobot-vital-record-candidates: error:") and "scorer='bad'" in last
+    assert "Traceback" not in proc.stderr
