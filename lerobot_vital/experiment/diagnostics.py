@@ -544,15 +544,17 @@ def spearman(a, b) -> float:
 
 def component_overrides(args) -> dict[str, str]:
     """Policy-config overrides from a benchmark's ``--world_model``, ``--visual_verifier`` and
-    ``--tactile_verifier`` (absolute paths) and ``--verifier_camera`` (the camera the visual verifier scores)."""
+    ``--tactile_verifier`` (absolute paths), ``--verifier_camera`` (the camera the visual verifier scores) and
+    ``--lookahead_noise``."""
     given = {
         "world_model_path": args.world_model,
         "visual_verifier_path": args.visual_verifier,
         "tactile_verifier_path": args.tactile_verifier,
     }
     overrides = {k: str(Path(v).resolve()) for k, v in given.items() if v}
-    if args.verifier_camera:
-        overrides["verifier_camera"] = args.verifier_camera
+    for key in ("verifier_camera", "lookahead_noise"):
+        if getattr(args, key, None):
+            overrides[key] = getattr(args, key)
     return overrides
 
 
@@ -566,6 +568,7 @@ def write_results(args, seconds: float, episodes: list, summary: dict, steps: li
         "visual_verifier": args.visual_verifier,
         "tactile_verifier": args.tactile_verifier,
         "verifier_camera": args.verifier_camera,
+        "lookahead_noise": getattr(args, "lookahead_noise", None),
         "task": args.task,
         "seeds": [args.seed, args.seed + args.episodes - 1],
         "seconds": seconds,
@@ -626,6 +629,9 @@ def add_common_arguments(parser, default_out: str, episodes: int) -> None:
     parser.add_argument("--tactile_verifier", default=None, help="override the policy's tactile verifier")
     parser.add_argument(
         "--verifier_camera", default=None, help="override the camera the visual verifier scores"
+    )
+    parser.add_argument(
+        "--lookahead_noise", default=None, help="override the policy's lookahead_noise (independent | shared)"
     )
     parser.add_argument("--task", default="wipe")
     parser.add_argument("--episodes", type=int, default=episodes, help="episodes, goals alternating")

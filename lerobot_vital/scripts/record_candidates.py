@@ -47,6 +47,7 @@ class RecordCandidatesConfig:
     torch_threads: torch threads per process.
     world_model, visual_verifier, tactile_verifier: replace the policy's components (paths).
     verifier_camera: replace the camera its visual verifier scores.
+    lookahead_noise: replace the policy's ``lookahead_noise`` (``independent`` or ``shared``).
     """
 
     policy_path: str = "checkpoints/vital_sim/wipe"
@@ -63,6 +64,7 @@ class RecordCandidatesConfig:
     visual_verifier: str | None = None
     tactile_verifier: str | None = None
     verifier_camera: str | None = None
+    lookahead_noise: str | None = None
 
     def __post_init__(self) -> None:
         if not self.output_dir:

@@ -78,6 +78,12 @@ def _repeat(latents: Latents, n: int) -> Latents:
     return {k: v.repeat_interleave(n, dim=0) for k, v in latents.items()}
 
 
+#: how the policy's later chunks of the lookahead draw their noise: ``independent`` per candidate, or
+#: ``shared`` by the candidates of an env (common random numbers: the candidates' imagined futures then
+#: differ by their first chunks, not by the later chunks' noise draws)
+LOOKAHEAD_NOISE = ("independent", "shared")
+
+
 class Steerer:
     """Runs a steering mode over a frozen diffusion policy. Holds no LeRobot I/O and no episode state."""
 
@@ -96,6 +102,7 @@ class Steerer:
         guidance_steps: int = 4,
         verifier_camera: str = "observation.images.front",
         min_visual_spread: float = 0.0,
+        lookahead_noise: str = "independent",
     ) -> None:
         if mode not in MODES:
             raise ValueError(f"mode={mode!r} is not one of {MODES}")
@@ -113,6 +120,9 @@ class Steerer:
         if min_visual_spread < 0:
             raise ValueError(f"min_visual_spread must be >= 0, got {min_visual_spread}")
         self.min_visual_spread = min_visual_spread
+        if lookahead_noise not in LOOKAHEAD_NOISE:
+            raise ValueError(f"lookahead_noise={lookahead_noise!r} is not one of {LOOKAHEAD_NOISE}")
+        self.lookahead_noise = lookahead_noise
         self.h = sampler.n_action_steps
         self.scheduler = make_edit_scheduler(
             dict(sampler.model.noise_scheduler.config), sampler.num_inference_steps
@@ -179,6 +189,8 @@ class Steerer:
                     hist = {k: torch.cat([hist[k][:, 1:], obs[k].unsqueeze(1)], dim=1) for k in hist}
                     cond = self.sampler.global_cond(hist)
                     fresh = self.sampler.randn(noise.shape[0], generator, noise.device, noise.dtype)
+                    if self.lookahead_noise == "shared":  # one draw per env for all its candidates
+                        fresh = fresh.unflatten(0, (-1, n))[:, :1].expand(-1, n, -1, -1).flatten(0, 1)
                     sample = self.sampler.sample(cond, fresh)
                 z = self.world_model.step(z, self.codec.unnormalize_action(self.sampler.executed(sample)))
                 imagined.append(z)

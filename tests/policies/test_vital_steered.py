@@ -314,3 +314,31 @@ def test_bad_input_errors(tiny_policy_dir, tmp_path):
     policy = _policy(tiny_policy_dir, num_candidates=2)
     with pytest.raises(KeyError, match="known instructions"):
         policy.predict_action_chunk({**_batch(), "task": ["dance"]})
+
+
+@pytest.mark.parametrize("lookahead_noise", ["independent", "shared"])
+def test_shared_lookahead_noise_leaves_only_the_first_chunks_to_tell_candidates_apart(
+    tiny_policy_dir, lookahead_noise
+):
+    """Candidates with the same first chunk imagine the same future when their later chunks share their
+    noise draw, and different ones when each draws its own; the amount drawn is the same either way."""
+    policy = _policy(
+        tiny_policy_dir, mode="visual_lookahead", num_candidates=4, lookahead_noise=lookahead_noise
+    )
+    one = torch.randn(1, 16, 7, generator=torch.Generator().manual_seed(5))
+    noise = one.repeat(8, 1, 1)  # two envs, four identical candidates each
+    policy.predict_action_chunk(_batch(b=2), noise=noise)
+    result = policy.last_steering["result"]
+    front = result.imagined[FRONT].unflatten(0, (2, 4))
+    same = [torch.allclose(front[b, 0], front[b, i], atol=1e-6) for b in range(2) for i in range(1, 4)]
+    assert all(same) if lookahead_noise == "shared" else not any(same)
+    assert not torch.allclose(front[0, 0], front[1, 0])  # the two envs still draw apart
+    after = torch.rand(1, generator=policy.generator)
+    other = _policy(tiny_policy_dir, mode="visual_lookahead", num_candidates=4)
+    other.predict_action_chunk(_batch(b=2), noise=noise)
+    torch.testing.assert_close(torch.rand(1, generator=other.generator), after)
+
+
+def test_lookahead_noise_is_checked_by_name(tiny_policy_dir):
+    with pytest.raises(ValueError, match="policy.lookahead_noise='common'"):
+        _policy(tiny_policy_dir, mode="visual_lookahead", lookahead_noise="common")

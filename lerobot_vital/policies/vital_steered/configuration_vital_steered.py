@@ -8,7 +8,7 @@ from lerobot.configs.policies import PreTrainedConfig
 from lerobot.configs.types import NormalizationMode
 from lerobot.optim.optimizers import AdamWConfig
 
-from lerobot_vital.steering.steerer import MODES, TACTILE_MODES, VISUAL_MODES
+from lerobot_vital.steering.steerer import LOOKAHEAD_NOISE, MODES, TACTILE_MODES, VISUAL_MODES
 
 PHASE_SWITCH_SOURCES = ("imagined", "observed")
 
@@ -60,6 +60,10 @@ class VitalSteeredConfig(PreTrainedConfig):
             base-policy chunk (ViTaL does not edit it: there is no selected mode to refine), and naive
             fusion ranks by touch alone. 0 (the paper) always follows the visual ranking.
         verifier_camera: camera whose imagined final frame the visual verifier scores.
+        lookahead_noise: the noise of the policy's later chunks in the lookahead (queried on imagined
+            frames): ``independent`` draws per candidate; ``shared`` one draw for all the candidates of a
+            steering step (common random numbers), so their imagined futures differ by their own first
+            chunks and not by the later chunks' noise. The same amount is drawn either way.
         num_inference_steps: DDIM steps for the base sampler and the edit schedule; None keeps the base
             policy's own setting.
         seed: seed of the steering noise; the k-th ``reset()`` after construction (lerobot-eval resets
@@ -87,6 +91,7 @@ class VitalSteeredConfig(PreTrainedConfig):
     phase_switch_on: str = "imagined"
     min_visual_spread: float = 0.0
     verifier_camera: str = "observation.images.front"
+    lookahead_noise: str = "independent"
     num_inference_steps: int | None = None
 
     seed: int | None = 0
@@ -117,6 +122,10 @@ class VitalSteeredConfig(PreTrainedConfig):
             raise ValueError(f"policy.lookahead_horizon must be >= 1, got {self.lookahead_horizon}")
         if not 0.0 <= self.min_visual_spread <= 1.0:
             raise ValueError(f"policy.min_visual_spread must be in [0, 1], got {self.min_visual_spread}")
+        if self.lookahead_noise not in LOOKAHEAD_NOISE:
+            raise ValueError(
+                f"policy.lookahead_noise={self.lookahead_noise!r} is not one of {list(LOOKAHEAD_NOISE)}"
+            )
         if self.phase_switch_on not in PHASE_SWITCH_SOURCES:
             raise ValueError(
                 f"policy.phase_switch_on={self.phase_switch_on!r} is not one of {list(PHASE_SWITCH_SOURCES)}"
