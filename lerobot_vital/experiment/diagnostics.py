@@ -276,7 +276,6 @@ class OracleSteerer:
                     imagined = {k: np.stack([frame_uint8(f) for f in decoded[k]]) for k in stacked}
                 branch = None
                 if branches:
-                    wm = steerer.world_model
                     keys = list(branches[0]["mid"])
                     branch = {
                         "start": observation_arrays(raw_observation, keys),
@@ -287,8 +286,6 @@ class OracleSteerer:
                         "actions": np.stack([b["actions"] for b in branches]),
                         "complete": np.asarray([b["complete"] for b in branches]),
                     }
-                    if wm.state_key not in keys:
-                        raise KeyError(f"branch keys {keys} lack the world model's state {wm.state_key!r}")
                 self.frames.append((visual_texts[0], stacked, imagined, branch))
             if self.scorer == "progress":
                 keys = [(o["progress"], o["real_score"]) for o in outcomes]
