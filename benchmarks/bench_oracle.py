@@ -25,7 +25,7 @@ eraser held over the commanded marks).
         --variants=imagined+edit,verifier+edit,progress+edit
 
 ``--save_candidates=PREFIX`` also keeps, for each variant that executes the candidates, every steering
-step's candidates (their real final frames of every camera and their real progress) in
+step's candidates (their real and imagined final frames, their real progress and their branches) in
 ``PREFIX.<variant>.npz`` (:mod:`lerobot_vital.verifiers.candidates`): ``bench_verifier_ranking.py`` scores
 any visual verifier on them, and the progress model can train on them.
 

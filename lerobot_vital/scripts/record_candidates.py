@@ -2,8 +2,9 @@
 
 Runs whole episodes of a steered policy in visual-lookahead mode. At every steering step each of its N
 candidates is executed for real over the lookahead from the same state (the env is rebuilt by a seeded
-reset and a replay), and its real final frames (every camera), the world model's imagined ones and its
-real goal progress are kept (:mod:`lerobot_vital.verifiers.candidates`). The anchor that the episode goes on
+reset and a replay), and its real final frames (every camera), the world model's imagined ones, its
+real goal progress and its branch (the executed actions and the real observations the world model needs
+to imagine it again or to train on it) are kept (:mod:`lerobot_vital.verifiers.candidates`). The anchor that the episode goes on
 with is picked by ``scorer``: ``progress`` (the simulator's progress at the end of the lookahead) visits
 the states a good steering reaches, which is where a verifier has to tell the candidates apart.
 
