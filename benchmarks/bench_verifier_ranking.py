@@ -44,6 +44,7 @@ from lerobot_vital.experiment.diagnostics import (
 )
 from lerobot_vital.verifiers import load_visual_verifier
 from lerobot_vital.verifiers.candidates import CandidateSets, rank_candidates, score_candidates
+from lerobot_vital.world_model import load_world_model
 
 
 def load_spec(spec: str) -> list[tuple]:
@@ -83,10 +84,8 @@ def main() -> None:
     # frame source -> (the sets whose ``source`` frames are scored, that source)
     views = {s: (sets, s) for s, frames in sets.sources().items() if frames}
     for path in args.world_models:
-        from lerobot_vital.world_model import VitalWorldModel
-
         start = time.perf_counter()
-        imagined = reimagine(sets, VitalWorldModel.from_pretrained(path).eval())
+        imagined = reimagine(sets, load_world_model(path))
         print(
             f"{path} imagined {len(sets)} x {sets.progress.shape[1]} candidates in "
             f"{time.perf_counter() - start:.0f} s"

@@ -514,7 +514,7 @@ def reimagine(
             z = wm.step(z, actions[:, j : j + f])
         decoded = wm.decode(z, keys=cameras)
         for cam in cameras:
-            frames = (decoded[cam].clamp(0, 1) * 255).round().to(torch.uint8).numpy()
+            frames = np.stack([frame_uint8(f) for f in decoded[cam]])
             out[cam][lo:hi] = frames.reshape(hi - lo, n, *frames.shape[1:])
     return out
 
@@ -549,9 +549,10 @@ def component_overrides(args) -> dict[str, str]:
         "tactile_verifier_path": args.tactile_verifier,
     }
     overrides = {k: str(Path(v).resolve()) for k, v in given.items() if v}
-    for key in ("verifier_camera", "lookahead_noise"):
-        if getattr(args, key, None):
-            overrides[key] = getattr(args, key)
+    if args.verifier_camera:
+        overrides["verifier_camera"] = args.verifier_camera
+    if args.lookahead_noise:
+        overrides["lookahead_noise"] = args.lookahead_noise
     return overrides
 
 
@@ -565,7 +566,7 @@ def write_results(args, seconds: float, episodes: list, summary: dict, steps: li
         "visual_verifier": args.visual_verifier,
         "tactile_verifier": args.tactile_verifier,
         "verifier_camera": args.verifier_camera,
-        "lookahead_noise": getattr(args, "lookahead_noise", None),
+        "lookahead_noise": args.lookahead_noise,
         "task": args.task,
         "seeds": [args.seed, args.seed + args.episodes - 1],
         "seconds": seconds,

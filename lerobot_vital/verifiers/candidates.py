@@ -103,12 +103,11 @@ def observation_arrays(observation: dict[str, Tensor], keys: Sequence[str]) -> d
     return out
 
 
-def stored_observation(arrays: dict[str, np.ndarray], keys: Sequence[str] | None = None) -> dict[str, Tensor]:
+def stored_observation(arrays: dict[str, np.ndarray]) -> dict[str, Tensor]:
     """Stored arrays key -> (M, ...) -> a raw world-model observation: images float in [0, 1]."""
-    keys = list(arrays) if keys is None else keys
     out = {}
-    for key in keys:
-        v = torch.from_numpy(np.ascontiguousarray(arrays[key]))
+    for key, array in arrays.items():
+        v = torch.from_numpy(np.ascontiguousarray(array))
         out[key] = v.float() / 255.0 if v.dtype == torch.uint8 else v.float()
     return out
 
