@@ -23,6 +23,14 @@ from lerobot_vital.experiment.base_policy import make_sim_diffusion_config, save
 from lerobot_vital.steering.timing import STAGES
 
 MODES = ("base", "visual_lookahead", "tactile_sampling", "tactile_guidance", "naive_fusion", "vital")
+#: (row, mode, lookahead horizon, lookahead_actions): every mode as the paper runs it, visual lookahead over
+#: 8 steps, and the two visual-lookahead modes with the candidates' planned second chunks
+ROWS = (
+    *((mode, mode, 16, "requery") for mode in MODES),
+    ("visual_lookahead_8", "visual_lookahead", 8, "requery"),
+    ("visual_lookahead_planned", "visual_lookahead", 16, "planned"),
+    ("vital_planned", "vital", 16, "planned"),
+)
 PLAN = Path(__file__).parents[1] / "configs" / "phase_plans" / "wipe.yaml"
 
 
@@ -98,12 +106,12 @@ def main() -> None:
     }
     batch = {k: v.to(args.device) if torch.is_tensor(v) else v for k, v in batch.items()}
     rows = []
-    for mode in MODES + ("visual_lookahead_8",):
-        real_mode, horizon = (mode, 16) if mode != "visual_lookahead_8" else ("visual_lookahead", 8)
+    for mode, real_mode, horizon, actions in ROWS:
         cfg = VitalSteeredConfig(
             base_policy_path=base,
             mode=real_mode,
             lookahead_horizon=horizon,
+            lookahead_actions=actions,
             phase_plan_path=str(PLAN),
             num_candidates=args.num_candidates,
             device=args.device,

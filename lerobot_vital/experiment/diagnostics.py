@@ -541,8 +541,8 @@ def spearman(a, b) -> float:
 
 def component_overrides(args) -> dict[str, str]:
     """Policy-config overrides from a benchmark's ``--world_model``, ``--visual_verifier`` and
-    ``--tactile_verifier`` (absolute paths), ``--verifier_camera`` (the camera the visual verifier scores) and
-    ``--lookahead_noise``."""
+    ``--tactile_verifier`` (absolute paths), ``--verifier_camera`` (the camera the visual verifier scores),
+    ``--lookahead_noise`` and ``--lookahead_actions``."""
     given = {
         "world_model_path": args.world_model,
         "visual_verifier_path": args.visual_verifier,
@@ -551,8 +551,9 @@ def component_overrides(args) -> dict[str, str]:
     overrides = {k: str(Path(v).resolve()) for k, v in given.items() if v}
     if args.verifier_camera:
         overrides["verifier_camera"] = args.verifier_camera
-    if args.lookahead_noise:
-        overrides["lookahead_noise"] = args.lookahead_noise
+    for key in ("lookahead_noise", "lookahead_actions"):
+        if getattr(args, key):
+            overrides[key] = getattr(args, key)
     return overrides
 
 
@@ -567,6 +568,7 @@ def write_results(args, seconds: float, episodes: list, summary: dict, steps: li
         "tactile_verifier": args.tactile_verifier,
         "verifier_camera": args.verifier_camera,
         "lookahead_noise": args.lookahead_noise,
+        "lookahead_actions": args.lookahead_actions,
         "task": args.task,
         "seeds": [args.seed, args.seed + args.episodes - 1],
         "seconds": seconds,
@@ -630,6 +632,11 @@ def add_common_arguments(parser, default_out: str, episodes: int) -> None:
     )
     parser.add_argument(
         "--lookahead_noise", default=None, help="override the policy's lookahead_noise (independent | shared)"
+    )
+    parser.add_argument(
+        "--lookahead_actions",
+        default=None,
+        help="override the policy's lookahead_actions (requery | planned)",
     )
     parser.add_argument("--task", default="wipe")
     parser.add_argument("--episodes", type=int, default=episodes, help="episodes, goals alternating")

@@ -49,6 +49,7 @@ class RecordCandidatesConfig:
     world_model, visual_verifier, tactile_verifier: replace the policy's components (paths).
     verifier_camera: replace the camera its visual verifier scores.
     lookahead_noise: replace the policy's ``lookahead_noise`` (``independent`` or ``shared``).
+    lookahead_actions: replace the policy's ``lookahead_actions`` (``requery`` or ``planned``).
     """
 
     policy_path: str = "checkpoints/vital_sim/wipe"
@@ -66,6 +67,7 @@ class RecordCandidatesConfig:
     tactile_verifier: str | None = None
     verifier_camera: str | None = None
     lookahead_noise: str | None = None
+    lookahead_actions: str | None = None
 
     def __post_init__(self) -> None:
         if not self.output_dir:

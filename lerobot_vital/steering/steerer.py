@@ -82,6 +82,10 @@ def _repeat(latents: Latents, n: int) -> Latents:
 #: ``shared`` by the candidates of an env (common random numbers: the candidates' imagined futures then
 #: differ by their first chunks, not by the later chunks' noise draws)
 LOOKAHEAD_NOISE = ("independent", "shared")
+#: where the lookahead's later chunks come from: ``requery`` the policy on the world model's decoded
+#: imagined frames (the paper), or ``planned``: the rest of each candidate's own sampled horizon, while it
+#: lasts (a 16-action horizon executing 8 plans a second chunk), the policy being queried only after it
+LOOKAHEAD_ACTIONS = ("requery", "planned")
 
 
 class Steerer:
@@ -103,6 +107,7 @@ class Steerer:
         verifier_camera: str = "observation.images.front",
         min_visual_spread: float = 0.0,
         lookahead_noise: str = "independent",
+        lookahead_actions: str = "requery",
     ) -> None:
         if mode not in MODES:
             raise ValueError(f"mode={mode!r} is not one of {MODES}")
@@ -123,6 +128,9 @@ class Steerer:
         if lookahead_noise not in LOOKAHEAD_NOISE:
             raise ValueError(f"lookahead_noise={lookahead_noise!r} is not one of {LOOKAHEAD_NOISE}")
         self.lookahead_noise = lookahead_noise
+        if lookahead_actions not in LOOKAHEAD_ACTIONS:
+            raise ValueError(f"lookahead_actions={lookahead_actions!r} is not one of {LOOKAHEAD_ACTIONS}")
+        self.lookahead_actions = lookahead_actions
         self.h = sampler.n_action_steps
         self.scheduler = make_edit_scheduler(
             dict(sampler.model.noise_scheduler.config), sampler.num_inference_steps
@@ -168,7 +176,8 @@ class Steerer:
         timer: StageTimer,
         generator: torch.Generator | None,
     ) -> tuple[Tensor, list[Latents]]:
-        """Sample N candidates and interleave world model and policy for ``num_chunks`` chunks.
+        """Sample N candidates and interleave world model and policy for ``num_chunks`` chunks (the later
+        chunks from the candidates' own horizons where ``lookahead_actions`` is ``planned``).
 
         history: key -> (B, n_obs, ...) normalised; latents: encoded real obs (B, ...).
         Returns the first sampled horizons (B * N, T, A) and the imagined latents after each chunk.
@@ -181,20 +190,32 @@ class Steerer:
         with timer.stage("interleaving"):
             z = _repeat(latents, n)
             hist = {k: v.repeat_interleave(n, dim=0) for k, v in history.items()}
-            imagined, sample = [], first
+            imagined, chunk = [], self.sampler.executed(first)
             for j in range(num_chunks):
                 if j > 0:
-                    decoded = self.world_model.decode(z, keys=self.sampler.image_keys)
-                    obs = self.codec.normalize({**decoded, STATE_KEY: z[STATE_KEY]})
-                    hist = {k: torch.cat([hist[k][:, 1:], obs[k].unsqueeze(1)], dim=1) for k in hist}
-                    cond = self.sampler.global_cond(hist)
+                    # drawn whatever the chunk's source, so the option moves none of an episode's other draws
                     fresh = self.sampler.randn(noise.shape[0], generator, noise.device, noise.dtype)
                     if self.lookahead_noise == "shared":  # one draw per env for all its candidates
                         fresh = fresh.unflatten(0, (-1, n))[:, :1].expand(-1, n, -1, -1).flatten(0, 1)
-                    sample = self.sampler.sample(cond, fresh)
-                z = self.world_model.step(z, self.codec.unnormalize_action(self.sampler.executed(sample)))
+                    chunk = self._planned_chunk(first, j)
+                    if chunk is None:
+                        decoded = self.world_model.decode(z, keys=self.sampler.image_keys)
+                        obs = self.codec.normalize({**decoded, STATE_KEY: z[STATE_KEY]})
+                        hist = {k: torch.cat([hist[k][:, 1:], obs[k].unsqueeze(1)], dim=1) for k in hist}
+                        chunk = self.sampler.executed(
+                            self.sampler.sample(self.sampler.global_cond(hist), fresh)
+                        )
+                z = self.world_model.step(z, self.codec.unnormalize_action(chunk))
                 imagined.append(z)
         return first, imagined
+
+    def _planned_chunk(self, first: Tensor, j: int) -> Tensor | None:
+        """The ``j``-th chunk of the candidates' own horizons (``planned`` lookahead), None where the
+        policy is queried instead (``requery``, or past the end of the sampled horizon)."""
+        lo = self.sampler.start + j * self.h
+        if self.lookahead_actions != "planned" or lo + self.h > first.shape[1]:
+            return None
+        return first[:, lo : lo + self.h]
 
     # ----------------------------------------------------------------------------------------------
     @torch.no_grad()

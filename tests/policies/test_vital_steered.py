@@ -342,3 +342,42 @@ def test_shared_lookahead_noise_leaves_only_the_first_chunks_to_tell_candidates_
 def test_lookahead_noise_is_checked_by_name(tiny_policy_dir):
     with pytest.raises(ValueError, match="policy.lookahead_noise='common'"):
         _policy(tiny_policy_dir, mode="visual_lookahead", lookahead_noise="common")
+    with pytest.raises(ValueError, match="policy.lookahead_actions='own'"):
+        _policy(tiny_policy_dir, mode="visual_lookahead", lookahead_actions="own")
+
+
+@pytest.mark.parametrize("horizon, calls", [(16, 1), (24, 2)])
+def test_planned_lookahead_rolls_out_each_candidates_own_horizon(tiny_policy_dir, horizon, calls):
+    """With ``planned`` later chunks the 16-step lookahead imagines the world model stepped through each
+    candidate's whole sampled horizon, samples the policy once, and draws the same noise as ``requery``;
+    a chunk past the sampled horizon queries the policy again."""
+    policy = _policy(
+        tiny_policy_dir,
+        mode="visual_lookahead",
+        num_candidates=3,
+        lookahead_horizon=horizon,
+        lookahead_actions="planned",
+    )
+    seen = []
+    original = policy.base.diffusion.conditional_sample
+
+    def counting(batch_size, **kw):
+        seen.append(batch_size)
+        return original(batch_size, **kw)
+
+    policy.base.diffusion.conditional_sample = counting
+    batch = _batch(b=2)
+    policy.predict_action_chunk(batch)
+    assert seen == [6] * calls
+    result = policy.last_steering["result"]
+    wm, raw = policy.world_model, policy.codec.unnormalize_action(result.candidates)  # (6, 16, A)
+    z = {k: v.repeat_interleave(3, dim=0) for k, v in wm.encode(wm.last_observation).items()}
+    if horizon == 16:
+        expected = wm.step(wm.step(z, raw[:, :8]), raw[:, 8:])
+        for key in expected:
+            torch.testing.assert_close(result.imagined[key], expected[key])
+    after = torch.rand(1, generator=policy.generator)
+    other = _policy(tiny_policy_dir, mode="visual_lookahead", num_candidates=3, lookahead_horizon=horizon)
+    other.predict_action_chunk(batch)
+    torch.testing.assert_close(other.last_steering["result"].candidates, result.candidates)
+    torch.testing.assert_close(torch.rand(1, generator=other.generator), after)

@@ -8,7 +8,13 @@ from lerobot.configs.policies import PreTrainedConfig
 from lerobot.configs.types import NormalizationMode
 from lerobot.optim.optimizers import AdamWConfig
 
-from lerobot_vital.steering.steerer import LOOKAHEAD_NOISE, MODES, TACTILE_MODES, VISUAL_MODES
+from lerobot_vital.steering.steerer import (
+    LOOKAHEAD_ACTIONS,
+    LOOKAHEAD_NOISE,
+    MODES,
+    TACTILE_MODES,
+    VISUAL_MODES,
+)
 
 PHASE_SWITCH_SOURCES = ("imagined", "observed")
 
@@ -64,6 +70,12 @@ class VitalSteeredConfig(PreTrainedConfig):
             frames): ``independent`` draws per candidate; ``shared`` one draw for all the candidates of a
             steering step (common random numbers), so their imagined futures differ by their own first
             chunks and not by the later chunks' noise. The same amount is drawn either way.
+        lookahead_actions: where the lookahead's later chunks come from: ``requery`` (the paper) queries
+            the policy on the world model's decoded imagined frames; ``planned`` rolls out the rest of each
+            candidate's own sampled horizon while it lasts (a 16-action horizon that executes 8 plans the
+            second chunk of a 16-step lookahead), so no imagined frame is decoded for the policy and the
+            policy is sampled once per steering step; the policy is queried for chunks past the horizon.
+            Either way the same noise is drawn.
         num_inference_steps: DDIM steps for the base sampler and the edit schedule; None keeps the base
             policy's own setting.
         seed: seed of the steering noise; the k-th ``reset()`` after construction (lerobot-eval resets
@@ -92,6 +104,7 @@ class VitalSteeredConfig(PreTrainedConfig):
     min_visual_spread: float = 0.0
     verifier_camera: str = "observation.images.front"
     lookahead_noise: str = "independent"
+    lookahead_actions: str = "requery"
     num_inference_steps: int | None = None
 
     seed: int | None = 0
@@ -125,6 +138,10 @@ class VitalSteeredConfig(PreTrainedConfig):
         if self.lookahead_noise not in LOOKAHEAD_NOISE:
             raise ValueError(
                 f"policy.lookahead_noise={self.lookahead_noise!r} is not one of {list(LOOKAHEAD_NOISE)}"
+            )
+        if self.lookahead_actions not in LOOKAHEAD_ACTIONS:
+            raise ValueError(
+                f"policy.lookahead_actions={self.lookahead_actions!r} is not one of {list(LOOKAHEAD_ACTIONS)}"
             )
         if self.phase_switch_on not in PHASE_SWITCH_SOURCES:
             raise ValueError(
