@@ -539,10 +539,10 @@ def spearman(a, b) -> float:
     return float(spearmanr(a, b).statistic)
 
 
-def component_overrides(args) -> dict[str, str]:
+def component_overrides(args) -> dict:
     """Policy-config overrides from a benchmark's ``--world_model``, ``--visual_verifier`` and
     ``--tactile_verifier`` (absolute paths), ``--verifier_camera`` (the camera the visual verifier scores),
-    ``--lookahead_noise`` and ``--lookahead_actions``."""
+    ``--lookahead_noise``, ``--lookahead_actions`` and ``--lookahead_draws``."""
     given = {
         "world_model_path": args.world_model,
         "visual_verifier_path": args.visual_verifier,
@@ -551,7 +551,7 @@ def component_overrides(args) -> dict[str, str]:
     overrides = {k: str(Path(v).resolve()) for k, v in given.items() if v}
     if args.verifier_camera:
         overrides["verifier_camera"] = args.verifier_camera
-    for key in ("lookahead_noise", "lookahead_actions"):
+    for key in ("lookahead_noise", "lookahead_actions", "lookahead_draws"):
         if getattr(args, key):
             overrides[key] = getattr(args, key)
     return overrides
@@ -569,6 +569,7 @@ def write_results(args, seconds: float, episodes: list, summary: dict, steps: li
         "verifier_camera": args.verifier_camera,
         "lookahead_noise": args.lookahead_noise,
         "lookahead_actions": args.lookahead_actions,
+        "lookahead_draws": args.lookahead_draws,
         "task": args.task,
         "seeds": [args.seed, args.seed + args.episodes - 1],
         "seconds": seconds,

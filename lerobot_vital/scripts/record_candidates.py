@@ -50,6 +50,7 @@ class RecordCandidatesConfig:
     verifier_camera: replace the camera its visual verifier scores.
     lookahead_noise: replace the policy's ``lookahead_noise`` (``independent`` or ``shared``).
     lookahead_actions: replace the policy's ``lookahead_actions`` (``requery`` or ``planned``).
+    lookahead_draws: replace the policy's ``lookahead_draws``.
     """
 
     policy_path: str = "checkpoints/vital_sim/wipe"
@@ -68,6 +69,7 @@ class RecordCandidatesConfig:
     verifier_camera: str | None = None
     lookahead_noise: str | None = None
     lookahead_actions: str | None = None
+    lookahead_draws: int | None = None
 
     def __post_init__(self) -> None:
         if not self.output_dir:

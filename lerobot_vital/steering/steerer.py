@@ -50,7 +50,7 @@ class SteeringResult:
     #: actions (normalised units; 0 where the row was not edited)
     edit_shift: Tensor | None = None  # (B, A)
     #: visual modes: every candidate's imagined latents at the end of the lookahead (B * N rows), what the
-    #: verifier scored after decoding
+    #: verifier scored after decoding (its first draw where the later chunks are drawn several times)
     imagined: Latents | None = None
     timing_ms: dict[str, float] = field(default_factory=dict)
 
@@ -108,6 +108,7 @@ class Steerer:
         min_visual_spread: float = 0.0,
         lookahead_noise: str = "independent",
         lookahead_actions: str = "requery",
+        lookahead_draws: int = 1,
     ) -> None:
         if mode not in MODES:
             raise ValueError(f"mode={mode!r} is not one of {MODES}")
@@ -131,6 +132,9 @@ class Steerer:
         if lookahead_actions not in LOOKAHEAD_ACTIONS:
             raise ValueError(f"lookahead_actions={lookahead_actions!r} is not one of {LOOKAHEAD_ACTIONS}")
         self.lookahead_actions = lookahead_actions
+        if lookahead_draws < 1:
+            raise ValueError(f"lookahead_draws must be >= 1, got {lookahead_draws}")
+        self.lookahead_draws = lookahead_draws
         self.h = sampler.n_action_steps
         self.scheduler = make_edit_scheduler(
             dict(sampler.model.noise_scheduler.config), sampler.num_inference_steps
@@ -180,7 +184,8 @@ class Steerer:
         chunks from the candidates' own horizons where ``lookahead_actions`` is ``planned``).
 
         history: key -> (B, n_obs, ...) normalised; latents: encoded real obs (B, ...).
-        Returns the first sampled horizons (B * N, T, A) and the imagined latents after each chunk.
+        Returns the first sampled horizons (B * N, T, A) and the imagined latents after each chunk: B * N
+        rows after the first, B * N * lookahead_draws after the later ones (env, candidate, draw).
         """
         n = self.num_candidates
         with timer.stage("sampling"):
@@ -190,14 +195,20 @@ class Steerer:
         with timer.stage("interleaving"):
             z = _repeat(latents, n)
             hist = {k: v.repeat_interleave(n, dim=0) for k, v in history.items()}
-            imagined, chunk = [], self.sampler.executed(first)
+            imagined, chunk, plans = [], self.sampler.executed(first), first
+            m = self._draws(num_chunks)
             for j in range(num_chunks):
+                if (
+                    j == 1 and m > 1
+                ):  # each candidate's later chunks are drawn m times: rows (env, candidate, draw)
+                    z, plans = _repeat(z, m), first.repeat_interleave(m, dim=0)
+                    hist = {k: v.repeat_interleave(m, dim=0) for k, v in hist.items()}
                 if j > 0:
                     # drawn whatever the chunk's source, so the option moves none of an episode's other draws
-                    fresh = self.sampler.randn(noise.shape[0], generator, noise.device, noise.dtype)
-                    if self.lookahead_noise == "shared":  # one draw per env for all its candidates
-                        fresh = fresh.unflatten(0, (-1, n))[:, :1].expand(-1, n, -1, -1).flatten(0, 1)
-                    chunk = self._planned_chunk(first, j)
+                    fresh = self.sampler.randn(noise.shape[0] * m, generator, noise.device, noise.dtype)
+                    if self.lookahead_noise == "shared":  # an env's candidates share its m draws
+                        fresh = fresh.unflatten(0, (-1, n, m))[:, :1].expand(-1, n, -1, -1, -1).flatten(0, 2)
+                    chunk = self._planned_chunk(plans, j)
                     if chunk is None:
                         decoded = self.world_model.decode(z, keys=self.sampler.image_keys)
                         obs = self.codec.normalize({**decoded, STATE_KEY: z[STATE_KEY]})
@@ -208,6 +219,10 @@ class Steerer:
                 z = self.world_model.step(z, self.codec.unnormalize_action(chunk))
                 imagined.append(z)
         return first, imagined
+
+    def _draws(self, num_chunks: int) -> int:
+        """How many times each candidate's later lookahead chunks are drawn (1 without later chunks)."""
+        return self.lookahead_draws if num_chunks > 1 else 1
 
     def _planned_chunk(self, first: Tensor, j: int) -> Tensor | None:
         """The ``j``-th chunk of the candidates' own horizons (``planned`` lookahead), None where the
@@ -272,10 +287,14 @@ class Steerer:
         num_chunks = self.lookahead_horizon // self.h if mode in VISUAL_MODES else 1
         first, imagined = self._imagine(history, latents, global_cond, noise, num_chunks, timer, generator)
 
-        visual_scores = tactile_scores = None
+        visual_scores = tactile_scores = final = None
         if mode in VISUAL_MODES:
-            with timer.stage("visual_verification"):
-                visual_scores = self._score_visual(imagined[-1], visual_texts, n)
+            m = self._draws(num_chunks)
+            with timer.stage("visual_verification"):  # a candidate's score: the mean over its draws
+                visual_scores = (
+                    self._score_visual(imagined[-1], visual_texts, n * m).view(batch, n, m).mean(-1)
+                )
+            final = {k: v.unflatten(0, (-1, m))[:, 0] for k, v in imagined[-1].items()}  # the first draws
         if mode in ("tactile_sampling", "naive_fusion"):
             with timer.stage("tactile_verification"):
                 texts = [t for t in tactile_texts for _ in range(n)]
@@ -304,7 +323,7 @@ class Steerer:
             anchor=anchor,
             candidates=first,
             visual_informative=None if informative is None else informative.tolist(),
-            imagined=imagined[-1] if mode in VISUAL_MODES else None,
+            imagined=final,
         )
         # the edit refines a selected mode: a row that selected nothing keeps its plain base chunk, and a
         # step where no row selected anything runs no edit at all

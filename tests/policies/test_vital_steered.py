@@ -381,3 +381,53 @@ def test_planned_lookahead_rolls_out_each_candidates_own_horizon(tiny_policy_dir
     other.predict_action_chunk(batch)
     torch.testing.assert_close(other.last_steering["result"].candidates, result.candidates)
     torch.testing.assert_close(torch.rand(1, generator=other.generator), after)
+
+
+def test_lookahead_draws_score_each_candidate_by_the_mean_over_its_later_chunks(tiny_policy_dir):
+    """Each candidate's second chunk is drawn three times; its visual score is the mean of its three
+    imagined futures' scores, and with planned second chunks (no draw) it is the single future's."""
+    policy = _policy(tiny_policy_dir, mode="visual_lookahead", num_candidates=4, lookahead_draws=3)
+    seen = []
+    score = policy.visual_verifier.score
+
+    def recording(frames, text):
+        seen.append(score(frames, text))
+        return seen[-1]
+
+    policy.visual_verifier.score = recording
+    noise = torch.randn(8, 16, 7, generator=torch.Generator().manual_seed(2))
+    policy.predict_action_chunk(_batch(b=2), noise=noise)
+    result = policy.last_steering["result"]
+    assert [s.shape[0] for s in seen] == [12, 12]  # N * draws per env, one call each
+    expected = torch.stack([s.view(4, 3).mean(-1) for s in seen]).float()
+    torch.testing.assert_close(result.visual_scores, expected)
+    assert not all(torch.allclose(s.view(4, 3)[:, 0], s.view(4, 3)[:, 1]) for s in seen)  # draws differ
+    assert result.imagined[FRONT].shape[0] == 8  # the first draws, one row per candidate
+
+    planned = {
+        m: _policy(
+            tiny_policy_dir,
+            mode="visual_lookahead",
+            num_candidates=4,
+            lookahead_draws=m,
+            lookahead_actions="planned",
+        )
+        for m in (1, 3)
+    }
+    for p in planned.values():
+        p.predict_action_chunk(_batch(b=2), noise=noise)
+    one, three = (planned[m].last_steering["result"].visual_scores for m in (1, 3))
+    torch.testing.assert_close(three, one)
+
+    shared = _policy(
+        tiny_policy_dir,
+        mode="visual_lookahead",
+        num_candidates=4,
+        lookahead_draws=3,
+        lookahead_noise="shared",
+    )
+    shared.predict_action_chunk(_batch(b=2), noise=noise[:1].repeat(8, 1, 1))  # identical candidates
+    scores = shared.last_steering["result"].visual_scores
+    torch.testing.assert_close(scores, scores[:, :1].expand(-1, 4))  # their three draws are shared
+    with pytest.raises(ValueError, match="lookahead_draws must be >= 1"):
+        VitalSteeredConfig(lookahead_draws=0)

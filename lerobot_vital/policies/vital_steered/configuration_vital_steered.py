@@ -76,6 +76,10 @@ class VitalSteeredConfig(PreTrainedConfig):
             second chunk of a 16-step lookahead), so no imagined frame is decoded for the policy and the
             policy is sampled once per steering step; the policy is queried for chunks past the horizon.
             Either way the same noise is drawn.
+        lookahead_draws: how many times each candidate's later lookahead chunks are drawn from the policy
+            (each draw imagined to the end); its visual score is the mean over the draws. 1 is the paper;
+            more estimates the candidate's expected outcome instead of one draw's, at that many times the
+            cost of the later chunks.
         num_inference_steps: DDIM steps for the base sampler and the edit schedule; None keeps the base
             policy's own setting.
         seed: seed of the steering noise; the k-th ``reset()`` after construction (lerobot-eval resets
@@ -105,6 +109,7 @@ class VitalSteeredConfig(PreTrainedConfig):
     verifier_camera: str = "observation.images.front"
     lookahead_noise: str = "independent"
     lookahead_actions: str = "requery"
+    lookahead_draws: int = 1
     num_inference_steps: int | None = None
 
     seed: int | None = 0
@@ -143,6 +148,8 @@ class VitalSteeredConfig(PreTrainedConfig):
             raise ValueError(
                 f"policy.lookahead_actions={self.lookahead_actions!r} is not one of {list(LOOKAHEAD_ACTIONS)}"
             )
+        if self.lookahead_draws < 1:
+            raise ValueError(f"policy.lookahead_draws must be >= 1, got {self.lookahead_draws}")
         if self.phase_switch_on not in PHASE_SWITCH_SOURCES:
             raise ValueError(
                 f"policy.phase_switch_on={self.phase_switch_on!r} is not one of {list(PHASE_SWITCH_SOURCES)}"

@@ -150,6 +150,7 @@ class VitalSteeredPolicy(PreTrainedPolicy):
             min_visual_spread=config.min_visual_spread,
             lookahead_noise=config.lookahead_noise,
             lookahead_actions=config.lookahead_actions,
+            lookahead_draws=config.lookahead_draws,
         )
         self.trace: list[dict] = []
         self._resets = -1  # reset() counts episodes: the k-th one seeds the steering noise with seed + k
