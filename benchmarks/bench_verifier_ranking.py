@@ -16,7 +16,10 @@ imagined, the imagined frames' error, and how the two distance patterns correlat
 ``--world_models`` (sets recorded with their branches) imagines the same candidates again with each world
 model given, from the stored observation and each candidate's executed actions (``reimagine``): the world
 model alone, without the policy's second chunk sampled on an imagined frame, and any world model on the
-same candidates.
+same candidates. ``--lookahead_policy`` imagines them again as that steered policy does, from each
+candidate's executed chunk and the policy's later chunks on the imagined frames (``lookahead_again``), so
+its lookahead options (``--lookahead_draws``: a candidate scored by the mean over several draws of its
+later chunks; ``--lookahead_noise``) are compared on the same candidates.
 
     python benchmarks/bench_verifier_ranking.py \\
         --candidates=benchmarks/results/diagnostics/candidates_wipe.verifier+edit.npz \\
@@ -36,6 +39,8 @@ import torch
 from lerobot_vital.experiment.diagnostics import (
     goal_hold_progress,
     imagination_fidelity,
+    load_steered,
+    lookahead_again,
     print_markdown_table,
     ranking_rows,
     reimagine,
@@ -72,6 +77,17 @@ def main() -> None:
     parser.add_argument(
         "--world_models", nargs="*", default=[], help="world models that imagine the candidates again"
     )
+    parser.add_argument(
+        "--lookahead_policy",
+        default=None,
+        help="a vital_steered policy that imagines the candidates again as it steers, from their executed "
+        "chunks (its --lookahead_draws, --lookahead_noise; the first draw's frames give the fidelity table)",
+    )
+    parser.add_argument("--lookahead_draws", type=int, default=None, help="override the policy's")
+    parser.add_argument(
+        "--lookahead_noise", default=None, help="override the policy's (independent | shared)"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="seed of the looked-ahead draws")
     parser.add_argument("--task", default="wipe", help="sets the stage split")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument(
@@ -81,8 +97,8 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     sets = CandidateSets.load(args.candidates)
     split = goal_hold_progress(args.task)
-    # frame source -> (the sets whose ``source`` frames are scored, that source)
-    views = {s: (sets, s) for s, frames in sets.sources().items() if frames}
+    # frame source -> (the sets whose ``source`` frames are scored, averaged over the list, that source)
+    views = {s: ([sets], s) for s, frames in sets.sources().items() if frames}
     for path in args.world_models:
         start = time.perf_counter()
         imagined = reimagine(sets, load_world_model(path))
@@ -90,13 +106,30 @@ def main() -> None:
             f"{path} imagined {len(sets)} x {sets.progress.shape[1]} candidates in "
             f"{time.perf_counter() - start:.0f} s"
         )
-        views[f"re-imagined by {path}"] = (dataclasses.replace(sets, imagined=imagined), "imagined")
+        views[f"re-imagined by {path}"] = ([dataclasses.replace(sets, imagined=imagined)], "imagined")
+    if args.lookahead_policy:
+        start = time.perf_counter()
+        given = {"lookahead_draws": args.lookahead_draws, "lookahead_noise": args.lookahead_noise}
+        policy, _, _ = load_steered(
+            args.lookahead_policy, "visual_lookahead", **{k: v for k, v in given.items() if v}
+        )
+        draws = lookahead_again(sets, policy, torch.Generator().manual_seed(args.seed))
+        steerer = policy.steerer
+        m = next(iter(draws.values())).shape[2]
+        name = f"looked ahead again ({steerer.lookahead_noise} noise, {m} draws)"
+        print(
+            f"{name}: {len(sets)} x {sets.progress.shape[1]} candidates in {time.perf_counter() - start:.0f} s"
+        )
+        views[name] = (
+            [dataclasses.replace(sets, imagined={k: v[:, :, i] for k, v in draws.items()}) for i in range(m)],
+            "imagined",
+        )
     results: dict[str, dict] = {}
     for spec in args.verifiers:
         parts = load_spec(spec)
-        for name, (view, source) in views.items():
+        for name, (draws, source) in views.items():
             start = time.perf_counter()
-            scores = spec_scores(parts, view, source)
+            scores = np.mean([spec_scores(parts, view, source) for view in draws], axis=0)
             results.setdefault(spec, {})[name] = {
                 "cameras": [camera for _, camera in parts],
                 "seconds": time.perf_counter() - start,
@@ -121,11 +154,11 @@ def main() -> None:
     print(f"\n{len(sets)} steering steps x {sets.progress.shape[1]} candidates from {args.candidates}")
     print_markdown_table(header, rows)
     fidelity = {
-        f"{cam}, {name}": imagination_fidelity(view, cam)
-        for name, (view, source) in views.items()
+        f"{cam}, {name}": imagination_fidelity(draws[0], cam)
+        for name, (draws, source) in views.items()
         if source == "imagined"
-        for cam in view.cameras
-        if cam in view.imagined
+        for cam in draws[0].cameras
+        if cam in draws[0].imagined
     }
     if fidelity:
         print("\nthe imagined final frames against the real ones (mean absolute pixel difference, [0, 1])")
@@ -156,6 +189,10 @@ def main() -> None:
             "num_candidates": int(sets.progress.shape[1]),
             "seeds": sorted({int(s) for s in sets.seeds}),
             "world_models": args.world_models,
+            "lookahead_policy": args.lookahead_policy,
+            "lookahead_draws": args.lookahead_draws,
+            "lookahead_noise": args.lookahead_noise,
+            "seed": args.seed,
             "verifiers": results,
             "imagination_fidelity": fidelity,
         },

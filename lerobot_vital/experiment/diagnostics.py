@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from lerobot_vital.steering.interfaces import STATE_KEY
 from lerobot_vital.verifiers.candidates import (
     CandidateSets,
     CandidateSetWriter,
@@ -516,6 +517,63 @@ def reimagine(
         for cam in cameras:
             frames = np.stack([frame_uint8(f) for f in decoded[cam]])
             out[cam][lo:hi] = frames.reshape(hi - lo, n, *frames.shape[1:])
+    return out
+
+
+@torch.no_grad()
+def lookahead_again(
+    sets: CandidateSets,
+    policy,
+    generator: torch.Generator | None = None,
+    cameras: list[str] | None = None,
+    batch_steps: int = 4,
+) -> dict[str, np.ndarray]:
+    """Imagine every candidate's final frames again as ``policy`` (a vital_steered policy) does when it
+    steers (:meth:`~lerobot_vital.steering.steerer.Steerer.lookahead`, with its ``lookahead_horizon``,
+    ``lookahead_noise`` and ``lookahead_draws``): from the stored observation at the steering step, the
+    candidate's stored executed chunk, then the policy's later chunks queried on the imagined frames.
+    Sets recorded with their branches; camera -> (S, N, draws, 3, H, W) uint8. Unlike the recorded
+    imagination, the steering options can be changed without the simulator. The stored observation fills the
+    policy's whole observation window."""
+    branches = sets.branches
+    if branches is None:
+        raise ValueError("these candidate sets were recorded without their branches; record them again")
+    steerer, sampler, codec, wm = policy.steerer, policy.sampler, policy.codec, policy.world_model
+    if steerer.lookahead_actions != "requery":
+        raise ValueError(
+            "lookahead_again needs lookahead_actions='requery': the candidate sets keep each candidate's "
+            "executed chunk, not its whole horizon"
+        )
+    keys = [*wm.camera_keys, *([wm.tactile_key] if wm.tactile_key else []), STATE_KEY]
+    missing = sorted(({*keys, *sampler.input_keys}) - set(branches.keys))
+    if missing:
+        raise KeyError(f"the branches lack the policy's keys {missing}; they have {branches.keys}")
+    s, n = sets.progress.shape
+    if n != steerer.num_candidates:
+        raise ValueError(
+            f"the sets hold {n} candidates per step, the policy samples {steerer.num_candidates}"
+        )
+    h, start = sampler.n_action_steps, sampler.start
+    num_chunks = policy.config.lookahead_horizon // h
+    m = steerer._draws(num_chunks)
+    cameras = list(sets.cameras if cameras is None else cameras)
+    out = {cam: np.zeros((s, n, m, *sets.frames[cam].shape[2:]), np.uint8) for cam in cameras}
+    n_obs = policy.base.config.n_obs_steps
+    for lo in range(0, s, batch_steps):
+        hi = min(lo + batch_steps, s)
+        obs = stored_observation({k: branches.start[k][lo:hi] for k in {*keys, *sampler.input_keys}})
+        history = {k: v.unsqueeze(1).expand(-1, n_obs, *v.shape[1:]) for k, v in codec.normalize(obs).items()}
+        history = {k: history[k] for k in sampler.input_keys}
+        executed = (
+            torch.from_numpy(branches.actions[lo:hi, :, :h]).float().flatten(0, 1)
+        )  # raw, (M * N, h, A)
+        first = torch.zeros(executed.shape[0], sampler.horizon, executed.shape[-1])
+        first[:, start : start + h] = codec.normalize_action(executed)
+        imagined = steerer.lookahead(first, history, wm.encode(obs), num_chunks, generator)[-1]
+        decoded = wm.decode(imagined, keys=cameras)
+        for cam in cameras:
+            frames = np.stack([frame_uint8(f) for f in decoded[cam]])
+            out[cam][lo:hi] = frames.reshape(hi - lo, n, m, *frames.shape[1:])
     return out
 
 

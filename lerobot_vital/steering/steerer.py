@@ -180,45 +180,60 @@ class Steerer:
         timer: StageTimer,
         generator: torch.Generator | None,
     ) -> tuple[Tensor, list[Latents]]:
-        """Sample N candidates and interleave world model and policy for ``num_chunks`` chunks (the later
-        chunks from the candidates' own horizons where ``lookahead_actions`` is ``planned``).
-
-        history: key -> (B, n_obs, ...) normalised; latents: encoded real obs (B, ...).
-        Returns the first sampled horizons (B * N, T, A) and the imagined latents after each chunk: B * N
-        rows after the first, B * N * lookahead_draws after the later ones (env, candidate, draw).
-        """
+        """Sample N candidates per env and roll them out (:meth:`lookahead`) for ``num_chunks`` chunks.
+        Returns the sampled horizons (B * N, T, A) and the imagined latents after each chunk."""
         n = self.num_candidates
         with timer.stage("sampling"):
             first = self.sampler.sample(global_cond.repeat_interleave(n, dim=0), noise)
         if self.world_model is None:
             return first, []
         with timer.stage("interleaving"):
-            z = _repeat(latents, n)
-            hist = {k: v.repeat_interleave(n, dim=0) for k, v in history.items()}
-            imagined, chunk, plans = [], self.sampler.executed(first), first
-            m = self._draws(num_chunks)
-            for j in range(num_chunks):
-                if (
-                    j == 1 and m > 1
-                ):  # each candidate's later chunks are drawn m times: rows (env, candidate, draw)
-                    z, plans = _repeat(z, m), first.repeat_interleave(m, dim=0)
-                    hist = {k: v.repeat_interleave(m, dim=0) for k, v in hist.items()}
-                if j > 0:
-                    # drawn whatever the chunk's source, so the option moves none of an episode's other draws
-                    fresh = self.sampler.randn(noise.shape[0] * m, generator, noise.device, noise.dtype)
-                    if self.lookahead_noise == "shared":  # an env's candidates share its m draws
-                        fresh = fresh.unflatten(0, (-1, n, m))[:, :1].expand(-1, n, -1, -1, -1).flatten(0, 2)
-                    chunk = self._planned_chunk(plans, j)
-                    if chunk is None:
-                        decoded = self.world_model.decode(z, keys=self.sampler.image_keys)
-                        obs = self.codec.normalize({**decoded, STATE_KEY: z[STATE_KEY]})
-                        hist = {k: torch.cat([hist[k][:, 1:], obs[k].unsqueeze(1)], dim=1) for k in hist}
-                        chunk = self.sampler.executed(
-                            self.sampler.sample(self.sampler.global_cond(hist), fresh)
-                        )
-                z = self.world_model.step(z, self.codec.unnormalize_action(chunk))
-                imagined.append(z)
-        return first, imagined
+            return first, self.lookahead(first, history, latents, num_chunks, generator)
+
+    @torch.no_grad()
+    def lookahead(
+        self,
+        first: Tensor,
+        history: dict[str, Tensor],
+        latents: Latents,
+        num_chunks: int,
+        generator: torch.Generator | None = None,
+    ) -> list[Latents]:
+        """Interleave world model and policy over the candidates' lookahead: their executed chunks, then
+        ``num_chunks - 1`` later chunks, queried from the policy on the decoded imagined frames (or taken
+        from the candidates' own horizons where ``lookahead_actions`` is ``planned``), each drawn
+        ``lookahead_draws`` times.
+
+        first: (B * N, T, A) normalised candidate horizons, N = ``num_candidates`` per env; history:
+        key -> (B, n_obs, ...) normalised policy inputs; latents: the encoded real observations (B, ...).
+        Returns the imagined latents after each chunk: B * N rows after the first, B * N *
+        lookahead_draws after the later ones (ordered env, candidate, draw).
+        """
+        n = self.num_candidates
+        z = _repeat(latents, n)
+        hist = {k: v.repeat_interleave(n, dim=0) for k, v in history.items()}
+        imagined, chunk, plans = [], self.sampler.executed(first), first
+        m = self._draws(num_chunks)
+        for j in range(num_chunks):
+            if (
+                j == 1 and m > 1
+            ):  # each candidate's later chunks are drawn m times: rows (env, candidate, draw)
+                z, plans = _repeat(z, m), first.repeat_interleave(m, dim=0)
+                hist = {k: v.repeat_interleave(m, dim=0) for k, v in hist.items()}
+            if j > 0:
+                # drawn whatever the chunk's source, so the option moves none of an episode's other draws
+                fresh = self.sampler.randn(first.shape[0] * m, generator, first.device, first.dtype)
+                if self.lookahead_noise == "shared":  # an env's candidates share its m draws
+                    fresh = fresh.unflatten(0, (-1, n, m))[:, :1].expand(-1, n, -1, -1, -1).flatten(0, 2)
+                chunk = self._planned_chunk(plans, j)
+                if chunk is None:
+                    decoded = self.world_model.decode(z, keys=self.sampler.image_keys)
+                    obs = self.codec.normalize({**decoded, STATE_KEY: z[STATE_KEY]})
+                    hist = {k: torch.cat([hist[k][:, 1:], obs[k].unsqueeze(1)], dim=1) for k in hist}
+                    chunk = self.sampler.executed(self.sampler.sample(self.sampler.global_cond(hist), fresh))
+            z = self.world_model.step(z, self.codec.unnormalize_action(chunk))
+            imagined.append(z)
+        return imagined
 
     def _draws(self, num_chunks: int) -> int:
         """How many times each candidate's later lookahead chunks are drawn (1 without later chunks)."""

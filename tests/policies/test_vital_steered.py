@@ -2,6 +2,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 import torch
 from toys import (
@@ -431,3 +432,46 @@ def test_lookahead_draws_score_each_candidate_by_the_mean_over_its_later_chunks(
     torch.testing.assert_close(scores, scores[:, :1].expand(-1, 4))  # their three draws are shared
     with pytest.raises(ValueError, match="lookahead_draws must be >= 1"):
         VitalSteeredConfig(lookahead_draws=0)
+
+
+def test_lookahead_again_imagines_stored_candidates_as_the_steerer_did(tiny_policy_dir):
+    """From a candidate set's stored observation and executed chunks, and the generator the steering step's
+    later chunks drew from, the policy imagines each candidate's draws again as it did when it steered."""
+    from lerobot_vital.experiment.diagnostics import lookahead_again
+    from lerobot_vital.verifiers.candidates import Branches, CandidateSets, frame_uint8, observation_arrays
+
+    policy = _policy(tiny_policy_dir, mode="visual_lookahead", num_candidates=3, lookahead_draws=2)
+    g = torch.Generator().manual_seed(4)
+    pixels = lambda: torch.randint(0, 256, (1, 3, IMAGE_SIZE, IMAGE_SIZE), generator=g) / 255.0  # noqa: E731
+    raw = {FRONT: pixels(), WRIST: pixels()}
+    batch = {
+        **policy.codec.normalize(raw),
+        GEL: pixels(),
+        "observation.state": torch.rand(1, STATE_DIM, generator=g) * 2 - 1,
+        "task": [TASK],
+    }
+    state = policy.generator.get_state()
+    policy.predict_action_chunk(batch)
+    result, wm = policy.last_steering["result"], policy.world_model
+    start = {
+        k: v[None] for k, v in observation_arrays(wm.last_observation, sorted(wm.last_observation)).items()
+    }
+    after = {k: v[:, None].repeat(3, axis=1) for k, v in start.items()}
+    actions = policy.codec.unnormalize_action(result.candidates)[None].numpy()
+    branches = Branches(start, after, after, actions, np.ones((1, 3), bool))
+    zeros = np.zeros(1, np.int64)
+    sets = CandidateSets(
+        {FRONT: after[FRONT]}, np.zeros((1, 3), np.float32), ["x"], zeros, zeros, {}, branches
+    )
+
+    generator = torch.Generator()
+    generator.set_state(state)
+    policy.sampler.randn(3, generator, "cpu", torch.float32)  # the candidates' own noise
+    looked = lookahead_again(sets, policy, generator, cameras=[FRONT]).pop(FRONT).astype(int)
+    assert looked.shape == (1, 3, 2, 3, IMAGE_SIZE, IMAGE_SIZE)
+    steered = np.stack([frame_uint8(f) for f in wm.decode(result.imagined, keys=[FRONT])[FRONT]]).astype(int)
+    assert np.abs(looked[0, :, 0] - steered).max() <= 1  # the first draws (the stored frames' rounding)
+    assert np.abs(looked[0, :, 1] - steered).max() > 1  # the second draws are others
+    planned = _policy(tiny_policy_dir, mode="visual_lookahead", num_candidates=3, lookahead_actions="planned")
+    with pytest.raises(ValueError, match="lookahead_actions='requery'"):
+        lookahead_again(sets, planned)
