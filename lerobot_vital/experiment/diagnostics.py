@@ -697,6 +697,9 @@ def add_common_arguments(parser, default_out: str, episodes: int) -> None:
         default=None,
         help="override the policy's lookahead_actions (requery | planned)",
     )
+    parser.add_argument(
+        "--lookahead_draws", type=int, default=None, help="override the policy's lookahead_draws"
+    )
     parser.add_argument("--task", default="wipe")
     parser.add_argument("--episodes", type=int, default=episodes, help="episodes, goals alternating")
     parser.add_argument(
