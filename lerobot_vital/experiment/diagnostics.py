@@ -554,8 +554,8 @@ def lookahead_again(
             f"the sets hold {n} candidates per step, the policy samples {steerer.num_candidates}"
         )
     h, start = sampler.n_action_steps, sampler.start
-    num_chunks = policy.config.lookahead_horizon // h
-    m = steerer._draws(num_chunks)
+    num_chunks = steerer.lookahead_horizon // h
+    m = steerer.num_draws(num_chunks)
     cameras = list(sets.cameras if cameras is None else cameras)
     out = {cam: np.zeros((s, n, m, *sets.frames[cam].shape[2:]), np.uint8) for cam in cameras}
     n_obs = policy.base.config.n_obs_steps
@@ -564,9 +564,8 @@ def lookahead_again(
         obs = stored_observation({k: branches.start[k][lo:hi] for k in {*keys, *sampler.input_keys}})
         history = {k: v.unsqueeze(1).expand(-1, n_obs, *v.shape[1:]) for k, v in codec.normalize(obs).items()}
         history = {k: history[k] for k in sampler.input_keys}
-        executed = (
-            torch.from_numpy(branches.actions[lo:hi, :, :h]).float().flatten(0, 1)
-        )  # raw, (M * N, h, A)
+        # each candidate's executed chunk, raw (steps * N, h, A), placed in a normalised horizon
+        executed = torch.from_numpy(branches.actions[lo:hi, :, :h]).float().flatten(0, 1)
         first = torch.zeros(executed.shape[0], sampler.horizon, executed.shape[-1])
         first[:, start : start + h] = codec.normalize_action(executed)
         imagined = steerer.lookahead(first, history, wm.encode(obs), num_chunks, generator)[-1]

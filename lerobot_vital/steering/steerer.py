@@ -213,11 +213,10 @@ class Steerer:
         z = _repeat(latents, n)
         hist = {k: v.repeat_interleave(n, dim=0) for k, v in history.items()}
         imagined, chunk, plans = [], self.sampler.executed(first), first
-        m = self._draws(num_chunks)
+        m = self.num_draws(num_chunks)
         for j in range(num_chunks):
-            if (
-                j == 1 and m > 1
-            ):  # each candidate's later chunks are drawn m times: rows (env, candidate, draw)
+            # each candidate's later chunks are drawn m times: rows (env, candidate, draw)
+            if j == 1 and m > 1:
                 z, plans = _repeat(z, m), first.repeat_interleave(m, dim=0)
                 hist = {k: v.repeat_interleave(m, dim=0) for k, v in hist.items()}
             if j > 0:
@@ -235,7 +234,7 @@ class Steerer:
             imagined.append(z)
         return imagined
 
-    def _draws(self, num_chunks: int) -> int:
+    def num_draws(self, num_chunks: int) -> int:
         """How many times each candidate's later lookahead chunks are drawn (1 without later chunks)."""
         return self.lookahead_draws if num_chunks > 1 else 1
 
@@ -304,7 +303,7 @@ class Steerer:
 
         visual_scores = tactile_scores = final = None
         if mode in VISUAL_MODES:
-            m = self._draws(num_chunks)
+            m = self.num_draws(num_chunks)
             with timer.stage("visual_verification"):  # a candidate's score: the mean over its draws
                 visual_scores = (
                     self._score_visual(imagined[-1], visual_texts, n * m).view(batch, n, m).mean(-1)
