@@ -46,6 +46,19 @@ def _policy(base_dir, mode="vital", **kw):
     return VitalSteeredPolicy(cfg, **components)
 
 
+def _count_samples(policy) -> list[int]:
+    """The batch size of every call the policy makes to its base policy's sampler, from now on."""
+    seen = []
+    original = policy.base.diffusion.conditional_sample
+
+    def counting(batch_size, **kw):
+        seen.append(batch_size)
+        return original(batch_size, **kw)
+
+    policy.base.diffusion.conditional_sample = counting
+    return seen
+
+
 def test_plugin_discovery_through_lerobot_loader():
     code = (
         "from lerobot.utils.import_utils import register_third_party_plugins;"
@@ -74,14 +87,7 @@ def test_base_mode_reproduces_base_chunk(tiny_policy_dir):
 @pytest.mark.parametrize("horizon, calls", [(8, 1), (16, 2)])
 def test_candidates_come_from_one_batched_call_per_chunk(tiny_policy_dir, horizon, calls):
     policy = _policy(tiny_policy_dir, mode="visual_lookahead", num_candidates=5, lookahead_horizon=horizon)
-    seen = []
-    original = policy.base.diffusion.conditional_sample
-
-    def counting(batch_size, **kw):
-        seen.append(batch_size)
-        return original(batch_size, **kw)
-
-    policy.base.diffusion.conditional_sample = counting
+    seen = _count_samples(policy)
     policy.predict_action_chunk(_batch(b=2))
     assert seen == [10] * calls  # B * N samples per call
     assert policy.visual_verifier.calls == [5, 5]  # N candidates of each env scored in one call
@@ -359,14 +365,7 @@ def test_planned_lookahead_rolls_out_each_candidates_own_horizon(tiny_policy_dir
         lookahead_horizon=horizon,
         lookahead_actions="planned",
     )
-    seen = []
-    original = policy.base.diffusion.conditional_sample
-
-    def counting(batch_size, **kw):
-        seen.append(batch_size)
-        return original(batch_size, **kw)
-
-    policy.base.diffusion.conditional_sample = counting
+    seen = _count_samples(policy)
     batch = _batch(b=2)
     policy.predict_action_chunk(batch)
     assert seen == [6] * calls
