@@ -81,14 +81,6 @@ class Branches:
         points = [{k[len(p) + 1 :]: z[k] for k in z.files if k.startswith(p + ".")} for p in BRANCH_POINTS]
         return cls(*points, z["actions"], z["complete"])
 
-    def subset(self, index) -> Branches:
-        """The branches of the steps ``index`` (anything numpy indexes the first axis with)."""
-        return Branches(
-            *({k: v[index] for k, v in getattr(self, point).items()} for point in BRANCH_POINTS),
-            self.actions[index],
-            self.complete[index],
-        )
-
     @classmethod
     def concat(cls, parts: list[Branches]) -> Branches:
         return cls(
@@ -149,19 +141,6 @@ class CandidateSets:
 
     def sources(self) -> dict[str, dict[str, np.ndarray]]:
         return {"real": self.frames, "imagined": self.imagined}
-
-    def subset(self, index) -> CandidateSets:
-        """The steps ``index`` (anything numpy indexes the first axis with), in that order."""
-        index = np.arange(len(self))[index]
-        return CandidateSets(
-            {k: v[index] for k, v in self.frames.items()},
-            self.progress[index],
-            [self.texts[i] for i in index],
-            self.seeds[index],
-            self.steps[index],
-            {k: v[index] for k, v in self.imagined.items()},
-            None if self.branches is None else self.branches.subset(index),
-        )
 
     @property
     def cameras(self) -> list[str]:
