@@ -31,6 +31,7 @@ from lerobot_vital.verifiers.candidates import (
     CandidateSets,
     CandidateSetWriter,
     frame_uint8,
+    frames_uint8,
     observation_arrays,
     stored_observation,
 )
@@ -274,7 +275,7 @@ class OracleSteerer:
                 imagined = {}
                 if result.imagined is not None:
                     decoded = steerer.world_model.decode(result.imagined, keys=list(stacked))
-                    imagined = {k: np.stack([frame_uint8(f) for f in decoded[k]]) for k in stacked}
+                    imagined = {k: frames_uint8(decoded[k]) for k in stacked}
                 branch = None
                 if branches:
                     keys = list(branches[0]["mid"])
@@ -515,7 +516,7 @@ def reimagine(
             z = wm.step(z, actions[:, j : j + f])
         decoded = wm.decode(z, keys=cameras)
         for cam in cameras:
-            frames = np.stack([frame_uint8(f) for f in decoded[cam]])
+            frames = frames_uint8(decoded[cam])
             out[cam][lo:hi] = frames.reshape(hi - lo, n, *frames.shape[1:])
     return out
 
@@ -571,7 +572,7 @@ def lookahead_again(
         imagined = steerer.lookahead(first, history, wm.encode(obs), num_chunks, generator)[-1]
         decoded = wm.decode(imagined, keys=cameras)
         for cam in cameras:
-            frames = np.stack([frame_uint8(f) for f in decoded[cam]])
+            frames = frames_uint8(decoded[cam])
             out[cam][lo:hi] = frames.reshape(hi - lo, n, m, *frames.shape[1:])
     return out
 

@@ -308,9 +308,14 @@ class CandidateSetWriter:
         )
 
 
+def frames_uint8(frames: Tensor) -> np.ndarray:
+    """Float frames in [0, 1], any leading shape -> the same shape in uint8."""
+    return (frames.clamp(0, 1) * 255).round().to(torch.uint8).cpu().numpy()
+
+
 def frame_uint8(frame: Tensor) -> np.ndarray:
     """(1, 3, H, W) or (3, H, W) float frame in [0, 1] -> (3, H, W) uint8."""
-    return (frame.reshape(frame.shape[-3:]).clamp(0, 1) * 255).round().to(torch.uint8).cpu().numpy()
+    return frames_uint8(frame.reshape(frame.shape[-3:]))
 
 
 def score_candidates(

@@ -437,7 +437,7 @@ def test_lookahead_again_imagines_stored_candidates_as_the_steerer_did(tiny_poli
     """From a candidate set's stored observation and executed chunks, and the generator the steering step's
     later chunks drew from, the policy imagines each candidate's draws again as it did when it steered."""
     from lerobot_vital.experiment.diagnostics import lookahead_again
-    from lerobot_vital.verifiers.candidates import Branches, CandidateSets, frame_uint8, observation_arrays
+    from lerobot_vital.verifiers.candidates import Branches, CandidateSets, frames_uint8, observation_arrays
 
     policy = _policy(tiny_policy_dir, mode="visual_lookahead", num_candidates=3, lookahead_draws=2)
     g = torch.Generator().manual_seed(4)
@@ -468,7 +468,7 @@ def test_lookahead_again_imagines_stored_candidates_as_the_steerer_did(tiny_poli
     policy.sampler.randn(3, generator, "cpu", torch.float32)  # the candidates' own noise
     looked = lookahead_again(sets, policy, generator, cameras=[FRONT]).pop(FRONT).astype(int)
     assert looked.shape == (1, 3, 2, 3, IMAGE_SIZE, IMAGE_SIZE)
-    steered = np.stack([frame_uint8(f) for f in wm.decode(result.imagined, keys=[FRONT])[FRONT]]).astype(int)
+    steered = frames_uint8(wm.decode(result.imagined, keys=[FRONT])[FRONT]).astype(int)
     assert np.abs(looked[0, :, 0] - steered).max() <= 1  # the first draws (the stored frames' rounding)
     assert np.abs(looked[0, :, 1] - steered).max() > 1  # the second draws are others
     planned = _policy(tiny_policy_dir, mode="visual_lookahead", num_candidates=3, lookahead_actions="planned")
