@@ -13,7 +13,13 @@ import torch
 from lerobot.configs.types import FeatureType, PolicyFeature
 from torch import Tensor, nn
 
-from lerobot_vital.steering.interfaces import STATE_KEY, LatentWorldModel, TactileVerifier, VisualVerifier
+from lerobot_vital.steering.interfaces import (
+    STATE_KEY,
+    LatentVisualVerifier,
+    LatentWorldModel,
+    TactileVerifier,
+    VisualVerifier,
+)
 
 FRONT, WRIST, GEL = "observation.images.front", "observation.images.wrist", "observation.images.gelsight"
 IMAGE_SIZE = 32
@@ -119,6 +125,22 @@ class ToyVisualVerifier(VisualVerifier):
     def score(self, frames, text):
         self.calls.append(frames.shape[0])
         return frames[:, 0].mean(dim=(1, 2)).clamp(0, 1)
+
+
+class ToyLatentVerifier(LatentVisualVerifier):
+    """Score = sigmoid(first chunk's mean front token + final state sum); records the trajectories scored."""
+
+    latent_keys = [FRONT, STATE_KEY]
+    num_chunks = 2
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.calls: list[list] = []
+
+    def score_latents(self, trajectory, text):
+        self.calls.append(trajectory)
+        first, final = trajectory[-2], trajectory[-1]
+        return torch.sigmoid(first[FRONT].mean(dim=(1, 2)) + final[STATE_KEY].sum(-1))
 
 
 class ToyTactileVerifier(TactileVerifier):

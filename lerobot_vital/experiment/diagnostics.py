@@ -522,28 +522,24 @@ def reimagine(
 
 
 @torch.no_grad()
-def lookahead_again(
-    sets: CandidateSets,
-    policy,
-    generator: torch.Generator | None = None,
-    cameras: list[str] | None = None,
-    batch_steps: int = 4,
-) -> dict[str, np.ndarray]:
-    """Imagine every candidate's final frames again as ``policy`` (a vital_steered policy) does when it
-    steers (:meth:`~lerobot_vital.steering.steerer.Steerer.lookahead`, with its ``lookahead_horizon``,
+def lookahead_latents(
+    sets: CandidateSets, policy, generator: torch.Generator | None = None, batch_steps: int = 4
+) -> list[dict[str, np.ndarray]]:
+    """Imagine every candidate's lookahead again as ``policy`` (a vital_steered policy) does when it steers
+    (:meth:`~lerobot_vital.steering.steerer.Steerer.lookahead`, with its ``lookahead_horizon``,
     ``lookahead_noise`` and ``lookahead_draws``): from the stored observation at the steering step, the
     candidate's stored executed chunk, then the policy's later chunks queried on the imagined frames.
-    Sets recorded with their branches; camera -> (S, N, draws, 3, H, W) uint8. Unlike the recorded
-    imagination, the steering options can be changed without the simulator. The stored observation fills the
-    policy's whole observation window."""
+    Sets recorded with their branches; returns the imagined latents after each chunk of the lookahead,
+    key -> (S, N, draws, ...) float32 each (a chunk before the draws repeated for each of them). The stored
+    observation fills the policy's whole observation window."""
     branches = sets.branches
     if branches is None:
         raise ValueError("these candidate sets were recorded without their branches; record them again")
     steerer, sampler, codec, wm = policy.steerer, policy.sampler, policy.codec, policy.world_model
     if steerer.lookahead_actions != "requery":
         raise ValueError(
-            "lookahead_again needs lookahead_actions='requery': the candidate sets keep each candidate's "
-            "executed chunk, not its whole horizon"
+            "looking ahead again needs lookahead_actions='requery': the candidate sets keep each "
+            "candidate's executed chunk, not its whole horizon"
         )
     keys = [*wm.camera_keys, *([wm.tactile_key] if wm.tactile_key else []), STATE_KEY]
     missing = sorted(({*keys, *sampler.input_keys}) - set(branches.keys))
@@ -557,9 +553,8 @@ def lookahead_again(
     h, start = sampler.n_action_steps, sampler.start
     num_chunks = steerer.lookahead_horizon // h
     m = steerer.num_draws(num_chunks)
-    cameras = list(sets.cameras if cameras is None else cameras)
-    out = {cam: np.zeros((s, n, m, *sets.frames[cam].shape[2:]), np.uint8) for cam in cameras}
     n_obs = policy.base.config.n_obs_steps
+    parts: list[dict[str, list[np.ndarray]]] = [{} for _ in range(num_chunks)]
     for lo in range(0, s, batch_steps):
         hi = min(lo + batch_steps, s)
         obs = stored_observation({k: branches.start[k][lo:hi] for k in {*keys, *sampler.input_keys}})
@@ -569,11 +564,34 @@ def lookahead_again(
         executed = torch.from_numpy(branches.actions[lo:hi, :, :h]).float().flatten(0, 1)
         first = torch.zeros(executed.shape[0], sampler.horizon, executed.shape[-1])
         first[:, start : start + h] = codec.normalize_action(executed)
-        imagined = steerer.lookahead(first, history, wm.encode(obs), num_chunks, generator)[-1]
-        decoded = wm.decode(imagined, keys=cameras)
-        for cam in cameras:
-            frames = frames_uint8(decoded[cam])
-            out[cam][lo:hi] = frames.reshape(hi - lo, n, m, *frames.shape[1:])
+        imagined = steerer.lookahead(first, history, wm.encode(obs), num_chunks, generator)
+        for part, latents in zip(parts, imagined, strict=True):
+            for key, v in latents.items():
+                v = v.repeat_interleave((hi - lo) * n * m // v.shape[0], dim=0)
+                part.setdefault(key, []).append(v.reshape(hi - lo, n, m, *v.shape[1:]).float().cpu().numpy())
+    return [{key: np.concatenate(v) for key, v in part.items()} for part in parts]
+
+
+def lookahead_again(
+    sets: CandidateSets,
+    policy,
+    generator: torch.Generator | None = None,
+    cameras: list[str] | None = None,
+    batch_steps: int = 4,
+) -> dict[str, np.ndarray]:
+    """The final latents of :func:`lookahead_latents`, decoded: camera -> (S, N, draws, 3, H, W) uint8.
+    Unlike the recorded imagination, the steering options can be changed without the simulator."""
+    latents = lookahead_latents(sets, policy, generator, batch_steps)[-1]
+    cameras = list(sets.cameras if cameras is None else cameras)
+    lead = next(iter(latents.values())).shape[:3]
+    out = {cam: np.zeros((*lead, *sets.frames[cam].shape[2:]), np.uint8) for cam in cameras}
+    rows = batch_steps * lead[1] * lead[2]
+    flat = {k: torch.from_numpy(v).flatten(0, 2) for k, v in latents.items()}
+    with torch.no_grad():
+        for lo in range(0, flat[STATE_KEY].shape[0], rows):
+            decoded = policy.world_model.decode({k: v[lo : lo + rows] for k, v in flat.items()}, keys=cameras)
+            for cam in cameras:
+                out[cam].reshape(-1, *out[cam].shape[3:])[lo : lo + rows] = frames_uint8(decoded[cam])
     return out
 
 

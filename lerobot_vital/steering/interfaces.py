@@ -15,6 +15,7 @@ Steering only ever talks to these three abstract classes; the concrete models (`
 from __future__ import annotations
 
 import abc
+from collections.abc import Sequence
 
 import torch
 from torch import Tensor, nn
@@ -79,6 +80,28 @@ class VisualVerifier(nn.Module, abc.ABC):
     @abc.abstractmethod
     def score(self, frames: Tensor, text: str) -> Tensor:
         """frames: (B, 3, H, W) in [0, 1], all candidates in one batch -> (B,) in [0, 1]."""
+
+
+class LatentVisualVerifier(VisualVerifier):
+    """A visual reward that reads a world model's latents instead of decoded frames (in [0, 1], text-
+    conditioned like any visual verifier): steering scores the imagined lookahead's latents directly,
+    without decoding, and a real observation is scored through the world model's ``encode``."""
+
+    #: the latent keys it reads: image keys -> tokens (B, P, D), and possibly the state (B, S)
+    latent_keys: list[str]
+    #: how many of the lookahead's chunks it reads (the last ones; 1 = the final latents only)
+    num_chunks: int = 1
+
+    @abc.abstractmethod
+    def score_latents(self, trajectory: Sequence[Latents], text: str) -> Tensor:
+        """trajectory: the imagined latents after each chunk of the lookahead, key -> (B, ...) each, all
+        candidates in one batch (the last ``num_chunks`` are read) -> (B,) in [0, 1]."""
+
+    def score(self, frames: Tensor, text: str) -> Tensor:
+        raise TypeError(
+            f"{type(self).__name__} scores world-model latents, not frames: call score_latents on "
+            "world_model.encode(observation)"
+        )
 
 
 class TactileVerifier(nn.Module, abc.ABC):

@@ -24,7 +24,14 @@ from torch import Tensor
 
 from .codec import PolicyCodec
 from .editing import edit_actions, guided_denoise, make_edit_scheduler
-from .interfaces import STATE_KEY, Latents, LatentWorldModel, TactileVerifier, VisualVerifier
+from .interfaces import (
+    STATE_KEY,
+    Latents,
+    LatentVisualVerifier,
+    LatentWorldModel,
+    TactileVerifier,
+    VisualVerifier,
+)
 from .sampling import DiffusionSampler, gather_candidates, normalize_across_candidates, select_best
 from .timing import StageTimer
 
@@ -162,12 +169,25 @@ class Steerer:
 
         return reward_fn
 
-    def _score_visual(self, latents: Latents, texts: Sequence[str], n: int) -> Tensor:
-        """Decode the verifier camera of (B * n) imagined latents and score n candidates per env."""
-        frames = self.world_model.decode(latents, keys=[self.verifier_camera])[self.verifier_camera]
-        scores = [
-            self.visual_verifier.score(frames[b * n : (b + 1) * n], text) for b, text in enumerate(texts)
-        ]
+    def _score_visual(self, imagined: list[Latents], texts: Sequence[str], n: int) -> Tensor:
+        """Score n candidates per env of the (B * n) imagined lookaheads (the latents after each chunk): the
+        verifier camera of the final latents decoded, or, for a verifier that reads latents, the latents
+        themselves (no decoding; an earlier chunk's rows repeated for the later chunks' draws)."""
+        verifier, final = self.visual_verifier, imagined[-1]
+        if isinstance(verifier, LatentVisualVerifier):
+            rows = final[STATE_KEY].shape[0]
+            steps = [
+                {k: v.repeat_interleave(rows // v.shape[0], dim=0) for k, v in z.items()} for z in imagined
+            ]
+            scores = [
+                verifier.score_latents(
+                    [{k: v[b * n : (b + 1) * n] for k, v in z.items()} for z in steps], text
+                )
+                for b, text in enumerate(texts)
+            ]
+        else:
+            frames = self.world_model.decode(final, keys=[self.verifier_camera])[self.verifier_camera]
+            scores = [verifier.score(frames[b * n : (b + 1) * n], text) for b, text in enumerate(texts)]
         return torch.stack(scores).float()  # (B, n)
 
     def _imagine(
@@ -305,9 +325,7 @@ class Steerer:
         if mode in VISUAL_MODES:
             m = self.num_draws(num_chunks)
             with timer.stage("visual_verification"):  # a candidate's score: the mean over its draws
-                visual_scores = (
-                    self._score_visual(imagined[-1], visual_texts, n * m).view(batch, n, m).mean(-1)
-                )
+                visual_scores = self._score_visual(imagined, visual_texts, n * m).view(batch, n, m).mean(-1)
             final = {k: v.unflatten(0, (-1, m))[:, 0] for k, v in imagined[-1].items()}  # the first draws
         if mode in ("tactile_sampling", "naive_fusion"):
             with timer.stage("tactile_verification"):

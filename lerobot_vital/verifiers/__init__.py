@@ -2,7 +2,9 @@
 
 Visual (``VisualVerifier``: frames (N, 3, H, W) in [0, 1] + text -> (N,) in [0, 1], one batched call):
 ``vital_progress`` (trained progress reward model, a LeRobot reward type), ``clip`` (open_clip image-text),
-``robometer`` (``lerobot.rewards.robometer`` with a sliding context window).
+``robometer`` (``lerobot.rewards.robometer`` with a sliding context window); ``latent_progress`` (a trained
+progress head on the world model's latents, ``LatentVisualVerifier``: it scores the imagined latents
+without decoding them).
 
 Tactile (``TactileVerifier``: latent tokens (B, P, D) + text -> cosine (B,), differentiable):
 ``tactile_alignment`` (trained head into all-MiniLM-L6-v2 space), ``anytouch2_clip`` (AnyTouch 2 + CLIP text).
@@ -17,6 +19,7 @@ from typing import Any
 
 from lerobot_vital.steering.interfaces import TactileVerifier, VisualVerifier
 from lerobot_vital.verifiers.base import PretrainedVerifierMixin, VerifierConfig, read_config_json
+from lerobot_vital.verifiers.latent_progress import LatentProgressConfig, LatentProgressVerifier
 from lerobot_vital.verifiers.progress import VitalProgressConfig, VitalProgressRewardModel
 from lerobot_vital.verifiers.tactile import (
     AnyTouch2ClipConfig,
@@ -34,6 +37,7 @@ from lerobot_vital.verifiers.visual import (
 VISUAL_BACKENDS: dict[str, type[PretrainedVerifierMixin]] = {
     "clip": ClipVisualVerifier,
     "robometer": RobometerVisualVerifier,
+    "latent_progress": LatentProgressVerifier,
 }
 TACTILE_BACKENDS: dict[str, type[PretrainedVerifierMixin]] = {
     "tactile_alignment": TactileAlignmentVerifier,
@@ -57,7 +61,7 @@ def load_visual_verifier(
     """
     text = str(path_or_spec)
     name, arg = _split_spec(text)
-    if not Path(text).exists() and name in VISUAL_BACKENDS:
+    if not Path(text).exists() and name in ("clip", "robometer"):
         if name == "clip":
             config: VerifierConfig = ClipVisualConfig(**overrides)
             if arg:
@@ -107,6 +111,8 @@ __all__ = [
     "AnyTouch2ClipVerifier",
     "ClipVisualConfig",
     "ClipVisualVerifier",
+    "LatentProgressConfig",
+    "LatentProgressVerifier",
     "RobometerVerifierConfig",
     "RobometerVisualVerifier",
     "TactileAlignmentConfig",

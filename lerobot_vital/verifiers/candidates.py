@@ -186,18 +186,7 @@ class CandidateSets:
         """Read one or more files, or directories of them (``lerobot-vital-record-candidates`` writes one per
         episode), concatenated in the given order (a directory's in name order); they must share their
         :meth:`layout`."""
-        given = [paths] if isinstance(paths, str | Path) else list(paths)
-        paths = []
-        for p in given:
-            if Path(p).is_dir():
-                found = sorted(f for f in Path(p).glob("*.npz") if not f.name.endswith(".tmp.npz"))
-                if not found:
-                    raise FileNotFoundError(f"candidate-set directory {p} holds no .npz files")
-                paths += found
-            else:
-                paths.append(p)
-        if not paths:
-            raise ValueError("no candidate-set files given")
+        paths = candidate_files(paths)
         parts = []
         for p in paths:
             if not Path(p).is_file():
@@ -228,6 +217,23 @@ class CandidateSets:
             _concat([p.imagined for p in parts]),
             None if parts[0].branches is None else Branches.concat([p.branches for p in parts]),
         )
+
+
+def candidate_files(paths: str | Path | Sequence[str | Path]) -> list[Path]:
+    """The candidate-set files named by ``paths``: files, or directories of them (in name order)."""
+    given = [paths] if isinstance(paths, str | Path) else list(paths)
+    found: list[Path] = []
+    for p in given:
+        if Path(p).is_dir():
+            inside = sorted(f for f in Path(p).glob("*.npz") if not f.name.endswith(".tmp.npz"))
+            if not inside:
+                raise FileNotFoundError(f"candidate-set directory {p} holds no .npz files")
+            found += inside
+        else:
+            found.append(Path(p))
+    if not found:
+        raise ValueError("no candidate-set files given")
+    return found
 
 
 def _concat(stores: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:

@@ -4,6 +4,8 @@
   the phase phrases (tables in ``contact_states.py``), on tactile latents from a world model.
 * :func:`train_progress_model`: the text-conditioned progress reward model on (frame, objective, target)
   samples built by :func:`build_progress_samples`.
+* :func:`train_latent_progress`: the progress head on a world model's latents, on candidate sets imagined
+  as the steered policy imagines them, ranked by their real progress.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from lerobot_vital.verifiers.contact_states import (
     validate_tables,
 )
 from lerobot_vital.verifiers.data import Episode
+from lerobot_vital.verifiers.latent_progress import LatentProgressVerifier
 from lerobot_vital.verifiers.progress.modeling_progress import VitalProgressRewardModel
 from lerobot_vital.verifiers.tactile import TactileAlignmentVerifier
 from lerobot_vital.verifiers.task_texts import rival_texts, stage_progress, visual_stages
@@ -335,3 +338,90 @@ def train_progress_model(
         bar.set_postfix(postfix)
     model.eval()
     return losses
+
+
+# ------------------------------------------------------------------------------------ latent progress
+def _trajectory_rows(draw: list[dict[str, np.ndarray]], idx: np.ndarray) -> list[dict[str, Tensor]]:
+    """Rows ``idx`` of an imagined draw (per chunk, key -> (S, N, ...)) -> per chunk, key -> (len * N, ...)."""
+    return [{k: torch.from_numpy(v[idx]).flatten(0, 1).float() for k, v in chunk.items()} for chunk in draw]
+
+
+def train_latent_progress(
+    model: LatentProgressVerifier,
+    draws: list[list[dict[str, np.ndarray]]],
+    progress: np.ndarray,
+    texts: list[str],
+    steps: int = 600,
+    batch_sets: int = 16,
+    learning_rate: float = 1e-3,
+    weight_decay: float = 1e-2,
+    margin: float = 0.01,
+    progress_weight: float = 1.0,
+    seed: int = 0,
+    show_progress: bool = True,
+) -> list[float]:
+    """Fit the latent progress head on imagined candidate sets (AdamW, one-cycle schedule); returns the loss
+    per step. ``draws``: one or more imaginations of the same S sets, each the latents after each chunk of
+    the lookahead, key -> (S, N, ...) (e.g. float16); each batch takes ``batch_sets`` sets, each from one of
+    the draws at random; ``progress`` (S, N) the candidates' real progress, ``texts`` (S,) the sets' visual
+    objectives."""
+    s, n = progress.shape
+    if s == 0:
+        raise ValueError("no candidate sets to train the latent progress head on")
+    for i, draw in enumerate(draws):
+        for j, chunk in enumerate(draw):
+            for key, v in chunk.items():
+                if v.shape[:2] != (s, n):
+                    raise ValueError(
+                        f"imagined draw {i}, chunk {j}, {key!r}: shape {v.shape}, expected ({s}, {n}, ...)"
+                    )
+    generator = torch.Generator().manual_seed(seed)
+    torch.manual_seed(seed)
+    sample = torch.randperm(s, generator=generator)[: max(1, 4096 // n)].numpy()
+    model.set_normalization(_trajectory_rows(draws[0], sample), texts)
+    params = [p for name, p in model.named_parameters() if not name.startswith("text_encoder.")]
+    optimizer = torch.optim.AdamW(params, lr=learning_rate, weight_decay=weight_decay)
+    scheduler = torch.optim.lr_scheduler.OneCycleLR(
+        optimizer, learning_rate, total_steps=max(steps, 1), pct_start=0.1
+    )
+    model.train()
+    losses = []
+    bar = tqdm(range(steps), desc="latent progress", disable=not show_progress)
+    for _ in bar:
+        idx = torch.randint(0, s, (batch_sets,), generator=generator).numpy()
+        which = torch.randint(0, len(draws), (batch_sets,), generator=generator).numpy()
+        rows = [_trajectory_rows(draws[w], idx[i : i + 1]) for i, w in enumerate(which)]
+        trajectory = [
+            {k: torch.cat([r[j][k] for r in rows]) for k in rows[0][j]} for j in range(len(rows[0]))
+        ]
+        loss, info = model.loss(
+            trajectory, [texts[i] for i in idx], torch.from_numpy(progress[idx]), margin, progress_weight
+        )
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        nn.utils.clip_grad_norm_(params, 1.0)
+        optimizer.step()
+        scheduler.step()
+        losses.append(info["loss"])
+        bar.set_postfix({"loss": f"{info['loss']:.3f}", "pairs": f"{info['pair_accuracy']:.2f}"})
+    model.eval()
+    return losses
+
+
+@torch.no_grad()
+def score_latent_sets(
+    model: LatentProgressVerifier,
+    draw: list[dict[str, np.ndarray]],
+    texts: list[str],
+    batch_sets: int = 64,
+) -> np.ndarray:
+    """(S, N) scores of imagined candidate sets: the latents after each chunk, key -> (S, N, ...); texts (S,)."""
+    s, n = next(iter(draw[0].values())).shape[:2]
+    out = np.zeros((s, n), np.float64)
+    for lo in range(0, s, batch_sets):
+        idx = np.arange(lo, min(lo + batch_sets, s))
+        logit = model.logits(
+            _trajectory_rows(draw, idx), [t for t in texts[lo : idx[-1] + 1] for _ in range(n)]
+        )
+        out[idx] = torch.sigmoid(logit).view(len(idx), n).numpy()
+    return out

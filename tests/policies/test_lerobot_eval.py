@@ -401,3 +401,55 @@ def test_record_candidates_writes_one_file_per_episode_and_resumes(components, t
     np.testing.assert_array_equal(CandidateSets.load(out).progress, sets.progress)
     with pytest.raises(ValueError, match="scorer"):
         RecordCandidatesConfig(policy_path=str(bundle), output_dir=str(out), scorer="imagined")
+
+
+def test_train_latent_verifier_on_candidate_sets_and_steer_with_it(components, tmp_path, monkeypatch):
+    """The latent verifier trains on recorded candidate sets imagined as the bundle imagines them, keeps each
+    file's imagination so a second run imagines nothing, and steers the bundle's policy."""
+    from lerobot_vital.experiment import diagnostics
+    from lerobot_vital.experiment.bundle import write_bundle
+    from lerobot_vital.experiment.diagnostics import load_steered
+    from lerobot_vital.scripts.record_candidates import RecordCandidatesConfig, record_candidates
+    from lerobot_vital.scripts.train_latent_verifier import TrainLatentVerifierConfig, run
+    from lerobot_vital.verifiers import LatentProgressVerifier, load_visual_verifier
+
+    bundle = write_bundle(tmp_path / "bundle", num_candidates=3, **_parts(components))
+    sets = tmp_path / "candidates"
+    record_candidates(
+        RecordCandidatesConfig(
+            policy_path=str(bundle), output_dir=str(sets), num_episodes=2, seed=300000, episode_length=16
+        )
+    )
+    cfg = TrainLatentVerifierConfig(
+        policy_path=str(bundle),
+        candidates=[str(sets)],
+        val_candidates=[str(sets / "seed_300001.npz")],
+        output_dir=str(tmp_path / "latent"),
+        steps=5,
+        batch_sets=2,
+        hidden_dim=16,
+    )
+    info = run(cfg)
+    assert info["sets"] == 4 and info["candidates_per_set"] == 3
+    assert info["val_ranking"]["ranked_steps"] == 2
+    verifier = load_visual_verifier(tmp_path / "latent" / "verifier")
+    assert isinstance(verifier, LatentProgressVerifier) and verifier.num_chunks == 2
+    assert verifier.latent_keys == [
+        "observation.images.front",
+        "observation.images.wrist",
+        "observation.images.gelsight",
+    ]
+    cached = sorted(p.name for p in (tmp_path / "latent" / "imagined").glob("*.npz"))
+    assert len(cached) == 3  # two training files, the validation file imagined with its own seed
+
+    def imagine_nothing(*args, **kwargs):
+        raise AssertionError("the kept imagination should have been used")
+
+    monkeypatch.setattr(diagnostics, "lookahead_latents", imagine_nothing)
+    assert run(cfg)["sets"] == 4
+    policy, pre, _ = load_steered(
+        str(bundle), "vital", visual_verifier_path=str(tmp_path / "latent" / "verifier")
+    )
+    assert policy.steerer.visual_verifier.num_chunks == 2
+    with pytest.raises(ValueError, match="--candidates"):
+        TrainLatentVerifierConfig(output_dir=str(tmp_path))

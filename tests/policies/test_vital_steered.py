@@ -11,6 +11,7 @@ from toys import (
     IMAGE_SIZE,
     STATE_DIM,
     WRIST,
+    ToyLatentVerifier,
     ToyTactileVerifier,
     ToyVisualVerifier,
     ToyWorldModel,
@@ -474,3 +475,47 @@ def test_lookahead_again_imagines_stored_candidates_as_the_steerer_did(tiny_poli
     planned = _policy(tiny_policy_dir, mode="visual_lookahead", num_candidates=3, lookahead_actions="planned")
     with pytest.raises(ValueError, match="lookahead_actions='requery'"):
         lookahead_again(sets, planned)
+
+
+def test_a_latent_verifier_scores_the_imagined_lookahead_without_decoding_it(tiny_policy_dir):
+    """A verifier that reads latents gets every chunk's imagined latents of the candidates (a first chunk's
+    rows repeated for each draw of the later ones), no frame is decoded for it, and ViTaL picks its argmax;
+    a real observation is scored through the world model's encoder."""
+    verifier = ToyLatentVerifier()
+    policy = _policy(
+        tiny_policy_dir, mode="vital", visual_verifier=verifier, num_candidates=4, lookahead_draws=2
+    )
+    decoded = []
+    decode = policy.world_model.decode
+    policy.world_model.decode = lambda z, keys=None: decoded.append(keys) or decode(z, keys)
+    noise = torch.randn(8, 16, 7, generator=torch.Generator().manual_seed(3))
+    policy.predict_action_chunk(_batch(b=2), noise=noise)
+    result = policy.last_steering["result"]
+    assert [k for k in decoded if k == [policy.config.verifier_camera]] == []  # only the policy's inputs
+    assert len(verifier.calls) == 2  # one call per env, with all its candidates' draws
+    first, final = verifier.calls[0]
+    assert first[FRONT].shape[0] == final["observation.state"].shape[0] == 8  # 4 candidates x 2 draws
+    torch.testing.assert_close(first[FRONT][0], first[FRONT][1])  # the first chunk is the same for both draws
+    expected = torch.sigmoid(first[FRONT].mean(dim=(1, 2)) + final["observation.state"].sum(-1))
+    torch.testing.assert_close(result.visual_scores[0], expected.view(4, 2).mean(-1).float())
+    assert result.chosen[0] == int(result.visual_scores[0].argmax())
+
+    observed = _policy(
+        tiny_policy_dir, mode="tactile_sampling", visual_verifier=ToyLatentVerifier(), num_candidates=2
+    )
+    observed.predict_action_chunk(_batch(b=1))
+    latents = observed.world_model.encode(observed.last_steering["raw_observation"])
+    want = float(torch.sigmoid(latents[FRONT].mean() + latents["observation.state"].sum()))
+    calls = observed.visual_verifier.calls
+    assert len(calls) == 1 and len(calls[0]) == 2  # the real observation, as a lookahead that stays put
+    assert observed.trace[-1]["observed_visual_reward"] == pytest.approx(want)
+
+
+def test_a_latent_verifier_must_read_what_the_world_model_predicts(tiny_policy_dir):
+    class Elsewhere(ToyLatentVerifier):
+        latent_keys = ["observation.images.side"]
+
+    with pytest.raises(ValueError, match="observation.images.side.*does not predict"):
+        _policy(tiny_policy_dir, mode="vital", visual_verifier=Elsewhere())
+    with pytest.raises(ValueError, match="reads 2 chunks of the lookahead"):
+        _policy(tiny_policy_dir, mode="vital", visual_verifier=ToyLatentVerifier(), lookahead_horizon=8)

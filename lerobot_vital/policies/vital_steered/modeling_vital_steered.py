@@ -25,7 +25,13 @@ from lerobot.processor import NormalizerProcessorStep
 from torch import Tensor
 
 from lerobot_vital.steering.codec import PolicyCodec
-from lerobot_vital.steering.interfaces import STATE_KEY, LatentWorldModel, TactileVerifier, VisualVerifier
+from lerobot_vital.steering.interfaces import (
+    STATE_KEY,
+    LatentVisualVerifier,
+    LatentWorldModel,
+    TactileVerifier,
+    VisualVerifier,
+)
 from lerobot_vital.steering.phases import Phase, PhasePlan, PhaseTracker, load_phase_plans
 from lerobot_vital.steering.sampling import DiffusionSampler
 from lerobot_vital.steering.steerer import Steerer, SteeringResult
@@ -194,6 +200,20 @@ class VitalSteeredPolicy(PreTrainedPolicy):
             raise ValueError(
                 f"policy.verifier_camera={cfg.verifier_camera!r} is not a world-model camera {wm.camera_keys}"
             )
+        if cfg.needs_visual_verifier and isinstance(self.visual_verifier, LatentVisualVerifier):
+            latent_keys = [*wm.camera_keys, *([wm.tactile_key] if wm.tactile_key else []), STATE_KEY]
+            unknown = [k for k in self.visual_verifier.latent_keys if k not in latent_keys]
+            if unknown:
+                raise ValueError(
+                    f"policy.visual_verifier_path: the latent verifier reads {unknown}, which the world "
+                    f"model does not predict (its latents: {latent_keys})"
+                )
+            chunks = cfg.lookahead_horizon // wm.block_size
+            if self.visual_verifier.num_chunks > chunks:
+                raise ValueError(
+                    f"policy.visual_verifier_path: the latent verifier reads {self.visual_verifier.num_chunks} "
+                    f"chunks of the lookahead; policy.lookahead_horizon={cfg.lookahead_horizon} imagines {chunks}"
+                )
         if cfg.needs_tactile_verifier and wm.tactile_key is None:
             raise ValueError(f"policy.mode={cfg.mode!r} needs a world model with a tactile stream")
         if cfg.needs_visual_verifier and cfg.lookahead_horizon % wm.block_size:
@@ -320,8 +340,20 @@ class VitalSteeredPolicy(PreTrainedPolicy):
         on_real = result.visual_scores is None or self.config.phase_switch_on == "observed"
         observed: list[float | None] = [None] * len(phases)
         if on_real and vv is not None and raw is not None:
-            frames = raw[self.config.verifier_camera]
-            observed = [float(vv.score(frames[b : b + 1], p.visual)[0]) for b, p in enumerate(phases)]
+            if isinstance(vv, LatentVisualVerifier):  # the real observation through the world model
+                # a real observation is scored as a lookahead that stays where it is
+                latents = self.world_model.encode(raw)
+                observed = [
+                    float(
+                        vv.score_latents(
+                            [{k: v[b : b + 1] for k, v in latents.items()}] * vv.num_chunks, p.visual
+                        )[0]
+                    )
+                    for b, p in enumerate(phases)
+                ]
+            else:
+                frames = raw[self.config.verifier_camera]
+                observed = [float(vv.score(frames[b : b + 1], p.visual)[0]) for b, p in enumerate(phases)]
         if result.visual_scores is None:
             best_visual = observed  # the reward these modes report is the real frame's
         switch_on = observed if on_real else best_visual
