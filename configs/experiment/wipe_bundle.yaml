@@ -2,7 +2,11 @@
 # 50 demonstrations, the world model and verifiers on the demonstrations alone (no policy rollouts),
 # schedules sized for a 2-core CPU. Regenerate them with
 #   lerobot-vital-experiment --config_path=configs/experiment/wipe_bundle.yaml
-# and evaluate the trained models (not the bundle) with --stages='[eval,report]'.
+# and evaluate the trained models (not the bundle) with --stages='[eval,report]'. The README's latent
+# progress verifier for the bundle (candidate sets of seeds 300010-300019 for validation and 300020-300049
+# for training, recorded with the bundle, then the head):
+#   lerobot-vital-experiment --config_path=configs/experiment/wipe_bundle.yaml --stages='[candidates,latent_verifier]'
+# and ViTaL with it: --stages='[eval,report]' --use_bundle=true --eval_verifier=latent --eval_name=eval_latent
 root: outputs/vital_sim_wipe
 tasks: [wipe]
 stages: [demos, base, world_model, ablations, verifiers, eval_models, bundle]

@@ -14,6 +14,8 @@ plus rollouts to ``world_model/`` and ``verifiers/``. Stages, in order:
 ``verifiers``    progress reward model + tactile alignment head                 lerobot-vital-train-verifiers
 ``eval_models``  world-model metrics and verifier preference accuracy           lerobot-vital-eval-*
 ``bundle``       base + world model + verifiers + plan in one policy directory  VitalSteeredPolicy.save_pretrained
+``candidates``   each steering step's candidates executed, labelled, kept       lerobot-vital-record-candidates
+``latent_verifier`` progress head on the bundle's imagined latents              lerobot-vital-train-latent-verifier
 ``eval``         every steering method, 10 trials per goal, fixed seeds          lerobot-eval
 ``report``       tables, plots and JSON in ``benchmarks/results``              lerobot_vital.experiment.report
 """
@@ -45,6 +47,8 @@ STAGES = (
     "verifiers",
     "eval_models",
     "bundle",
+    "candidates",
+    "latent_verifier",
     "eval",
     "report",
 )
@@ -104,6 +108,13 @@ class ExperimentConfig:
             --eval_name=eval_k8``) is evaluated beside the main run instead of over it.
         use_bundle: the ``eval`` stage evaluates the bundles instead of the trained models, so a shipped
             bundle needs no training stage (vision-only base only: ``*_vt`` methods are skipped).
+        candidate_episodes / candidate_val_episodes / candidate_seed: the ``candidates`` stage records
+            candidate sets with the bundle, validation episodes on seeds ``candidate_seed`` + 0.. and
+            training episodes after them (apart from the evaluations' 100000+ and the benchmarks' 200000+).
+        candidate_workers: episodes recorded at once.
+        latent_verifier_args: extra ``lerobot-vital-train-latent-verifier`` arguments.
+        eval_verifier: the visual verifier the steered methods are evaluated with: ``progress`` (the
+            ``verifiers`` stage's, or the bundle's) or ``latent`` (the ``latent_verifier`` stage's).
     """
 
     root: str = "/work/vital_runs"
@@ -142,8 +153,16 @@ class ExperimentConfig:
     bundle_dir: str = ""
     bundle_dtype: str = "float16"
     use_bundle: bool = False
+    candidate_episodes: int = 30
+    candidate_val_episodes: int = 10
+    candidate_seed: int = 300010
+    candidate_workers: int = 2
+    latent_verifier_args: list[str] = field(default_factory=list)
+    eval_verifier: str = "progress"
 
     def __post_init__(self) -> None:
+        if self.eval_verifier not in ("progress", "latent"):
+            raise ValueError(f"eval_verifier must be 'progress' or 'latent', got {self.eval_verifier!r}")
         for t in self.tasks:
             if t not in GOALS:
                 raise ValueError(f"tasks: unknown task {t!r}; expected some of {list(GOALS)}")
@@ -436,6 +455,52 @@ class TaskRun:
         )
         logger.info("[%s] bundle written to %s", self.task, out)
 
+    def candidate_dir(self, split: str) -> Path:
+        """Candidate sets recorded with the bundle (``train`` or ``val``)."""
+        return self.dir / "candidates" / split
+
+    def latent_verifier(self) -> Path:
+        return self.dir / "latent_verifier" / "verifier"
+
+    def stage_candidates(self) -> None:
+        cfg = self.cfg
+        splits = (
+            ("val", cfg.candidate_seed, cfg.candidate_val_episodes),
+            ("train", cfg.candidate_seed + cfg.candidate_val_episodes, cfg.candidate_episodes),
+        )
+        for split, seed, episodes in splits:
+            out = self.candidate_dir(split)
+            if episodes <= 0 or len(list(out.glob("seed_*[0-9].npz"))) >= episodes:
+                continue
+            self.run(  # resumable: the recorder skips the episodes it has written
+                [
+                    _bin("lerobot-vital-record-candidates"),
+                    f"--policy_path={self.bundle()}",
+                    f"--output_dir={out}",
+                    f"--task={self.task}",
+                    f"--num_episodes={episodes}",
+                    f"--seed={seed}",
+                    f"--workers={cfg.candidate_workers}",
+                ],
+                f"candidates_{split}.log",
+            )
+
+    def stage_latent_verifier(self) -> None:
+        if (self.latent_verifier() / "config.json").is_file():
+            return
+        cmd = [
+            _bin("lerobot-vital-train-latent-verifier"),
+            f"--policy_path={self.bundle()}",
+            f"--task={self.task}",
+            f"--candidates=[{self.candidate_dir('train')}]",
+            f"--output_dir={self.latent_verifier().parent}",
+        ]
+        if self.cfg.candidate_val_episodes > 0:
+            cmd.append(f"--val_candidates=[{self.candidate_dir('val')}]")
+        if self.cfg.push_to_hub:
+            cmd.append(f"--repo_id={self.repo('latent-verifier')}")
+        self.run([*cmd, *self.cfg.latent_verifier_args], "latent_verifier.log")
+
     def method_dir(self, method: str) -> Path:
         """Evaluations of one method, one folder per goal (``<root>/<task>/<eval_name>/<method>``)."""
         return self.dir / self.cfg.eval_name / method
@@ -502,6 +567,13 @@ class TaskRun:
                     f"--policy.visual_verifier_path={self.verifier('visual')}",
                     f"--policy.tactile_verifier_path={self.verifier('tactile')}",
                 ]
+        if self.cfg.eval_verifier == "latent" and mode != "base":
+            if not (self.latent_verifier() / "config.json").is_file():
+                raise FileNotFoundError(
+                    f"eval_verifier=latent: no latent verifier at {self.latent_verifier()} (run the "
+                    "'candidates' and 'latent_verifier' stages)"
+                )
+            policy.append(f"--policy.visual_verifier_path={self.latent_verifier()}")
         cmd = [
             _bin("lerobot-eval"),
             *policy,

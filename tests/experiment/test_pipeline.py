@@ -229,3 +229,46 @@ def test_rollout_checkpoints_are_spaced_or_named_and_resume_extends_the_schedule
     tr.stage_base()  # 1000 of 2000 steps done: resume the last checkpoint with the longer schedule
     assert "--resume=true" in calls[0] and "--steps=2000" in calls[0]
     assert calls[0][1] == f"--config_path={ckpts / 'last' / 'pretrained_model' / 'train_config.json'}"
+
+
+def test_candidate_and_latent_verifier_stages_and_evaluating_with_the_latent_verifier(tmp_path, monkeypatch):
+    cfg = ExperimentConfig(
+        root=str(tmp_path),
+        tasks=["wipe"],
+        use_bundle=True,
+        bundle_dir=str(tmp_path / "b"),
+        candidate_episodes=3,
+        candidate_val_episodes=2,
+        eval_verifier="latent",
+    )
+    tr = TaskRun(cfg, "wipe")
+    calls = []
+    monkeypatch.setattr(tr, "run", lambda cmd, log: calls.append(cmd))
+    tr.stage_candidates()
+    val, train = calls
+    assert f"--policy_path={tmp_path / 'b' / 'wipe'}" in val
+    assert "--seed=300010" in val and "--num_episodes=2" in val
+    assert f"--output_dir={tr.candidate_dir('val')}" in val
+    assert "--seed=300012" in train and "--num_episodes=3" in train  # after the validation seeds
+    for split, episodes in (("val", 2), ("train", 3)):  # recorded: nothing to do
+        for i in range(episodes):
+            tr.candidate_dir(split).mkdir(parents=True, exist_ok=True)
+            (tr.candidate_dir(split) / f"seed_{300000 + i}.npz").write_bytes(b"")
+    tr.stage_candidates()
+    assert len(calls) == 2
+    tr.stage_latent_verifier()
+    latent = calls[-1]
+    assert latent[0].endswith("lerobot-vital-train-latent-verifier")
+    assert f"--candidates=[{tr.candidate_dir('train')}]" in latent
+    assert f"--val_candidates=[{tr.candidate_dir('val')}]" in latent
+    with pytest.raises(FileNotFoundError, match="eval_verifier=latent: no latent verifier"):
+        tr.eval_command("vital", "orange", tmp_path / "out")
+    tr.latent_verifier().mkdir(parents=True)
+    (tr.latent_verifier() / "config.json").write_text("{}")
+    tr.stage_latent_verifier()  # trained: nothing to do
+    assert len(calls) == 3
+    cmd = tr.eval_command("vital", "orange", tmp_path / "out")
+    assert f"--policy.visual_verifier_path={tr.latent_verifier()}" in cmd
+    assert not any("visual_verifier_path" in a for a in tr.eval_command("base", "orange", tmp_path / "out"))
+    with pytest.raises(ValueError, match="eval_verifier"):
+        ExperimentConfig(eval_verifier="clip")
