@@ -25,7 +25,7 @@ from torch import Tensor, nn
 
 from lerobot_vital.steering.interfaces import STATE_KEY, Latents, LatentVisualVerifier
 from lerobot_vital.verifiers.base import PretrainedVerifierMixin, VerifierConfig
-from lerobot_vital.verifiers.text_encoders import SentenceTextEncoder
+from lerobot_vital.verifiers.text_encoders import CentredTextConditioning, SentenceTextEncoder
 
 DEFAULT_LATENT_KEYS = ["observation.images.front", "observation.images.wrist", "observation.images.gelsight"]
 
@@ -75,7 +75,7 @@ class LatentProgressConfig(VerifierConfig):
             raise ValueError(f"state_dim must be >= 1 with state_key={self.state_key!r}")
 
 
-class LatentProgressVerifier(PretrainedVerifierMixin, LatentVisualVerifier):
+class LatentProgressVerifier(CentredTextConditioning, PretrainedVerifierMixin, LatentVisualVerifier):
     """Text-conditioned progress in [0, 1] from a world model's latents (``score_latents``)."""
 
     config_class = LatentProgressConfig
@@ -114,18 +114,6 @@ class LatentProgressVerifier(PretrainedVerifierMixin, LatentVisualVerifier):
         )
         self._text_cache: dict[str, Tensor] = {}
 
-    # ----- text -----
-    def _sentence(self, texts: Sequence[str]) -> Tensor:
-        new = [t for t in dict.fromkeys(texts) if t not in self._text_cache]
-        if new:
-            for t, emb in zip(new, self.text_encoder(new), strict=True):
-                self._text_cache[t] = emb.detach()
-        return torch.stack([self._text_cache[t] for t in texts]).to(self.text_center.device)
-
-    def embed_texts(self, texts: Sequence[str]) -> Tensor:
-        """(B, E) conditioning: centred (on the training objectives' mean), L2-normalised embeddings."""
-        return nn.functional.normalize(self._sentence(texts) - self.text_center, dim=-1)
-
     @torch.no_grad()
     def set_normalization(self, trajectory: Sequence[Latents], texts: Sequence[str]) -> None:
         """Standardise the inputs by training data, the latents after each chunk (key -> (M, ...) of
@@ -138,9 +126,7 @@ class LatentProgressVerifier(PretrainedVerifierMixin, LatentVisualVerifier):
             state = self._states(trajectory).float()
             self.state_mean.copy_(state.mean(0))
             self.state_std.copy_(state.std(0).clamp_min(1e-4))
-        distinct = sorted(set(texts))
-        if len(distinct) > 1:
-            self.text_center.copy_(self._sentence(distinct).mean(0))
+        self.set_text_vocabulary(list(texts))
 
     # ----- scoring -----
     def _chunks(self, trajectory: Sequence[Latents]) -> Sequence[Latents]:

@@ -113,3 +113,32 @@ class OpenClipTextEncoder(nn.Module):
         device = next(self.clip.parameters()).device
         tokens = self.tokenizer(list(texts)).to(device)
         return nn.functional.normalize(self.clip.encode_text(tokens).float(), dim=-1)
+
+
+class CentredTextConditioning:
+    """Text conditioning of a trained verifier (mixed into an ``nn.Module`` that sets ``text_encoder``, a
+    ``text_center`` buffer and an empty ``_text_cache`` dict): frozen sentence embeddings, computed once per
+    text, centred on the mean embedding of the training objectives and renormalised. Objectives of one
+    benchmark differ in a word or two, so their sentence embeddings are close; centring makes those
+    differences as large as the embeddings themselves. A zero centre means no centring."""
+
+    text_encoder: SentenceTextEncoder
+    text_center: Tensor
+    _text_cache: dict[str, Tensor]
+
+    def sentence_embeddings(self, texts: list[str]) -> Tensor:
+        """(N, E) frozen sentence embeddings, computed once per distinct text."""
+        new = [t for t in dict.fromkeys(texts) if t not in self._text_cache]
+        if new:
+            for t, emb in zip(new, self.text_encoder(new), strict=True):
+                self._text_cache[t] = emb.detach()
+        return torch.stack([self._text_cache[t] for t in texts]).to(self.text_center.device)
+
+    def set_text_vocabulary(self, texts: list[str]) -> None:
+        """Centre the text conditioning on the mean embedding of the training objectives."""
+        if len(set(texts)) > 1:
+            self.text_center.copy_(self.sentence_embeddings(sorted(set(texts))).mean(0))
+
+    def embed_texts(self, texts: list[str]) -> Tensor:
+        """(N, E) text conditioning: centred, L2-normalised sentence embeddings."""
+        return nn.functional.normalize(self.sentence_embeddings(list(texts)) - self.text_center, dim=-1)

@@ -19,7 +19,7 @@ from torch import Tensor, nn
 from lerobot_vital.steering.interfaces import VisualVerifier
 from lerobot_vital.verifiers.progress.configuration_progress import VitalProgressConfig
 from lerobot_vital.verifiers.task_texts import rival_texts
-from lerobot_vital.verifiers.text_encoders import SentenceTextEncoder
+from lerobot_vital.verifiers.text_encoders import CentredTextConditioning, SentenceTextEncoder
 
 logger = logging.getLogger(__name__)
 
@@ -113,7 +113,7 @@ class ProgressNet(nn.Module):
         return self.head(torch.cat([pooled, self.text_proj(text_emb)], dim=-1))
 
 
-class VitalProgressRewardModel(PreTrainedRewardModel, VisualVerifier):
+class VitalProgressRewardModel(CentredTextConditioning, PreTrainedRewardModel, VisualVerifier):
     """Predicts progress toward (and success at) a text objective from one camera frame."""
 
     name = "vital_progress"
@@ -135,24 +135,6 @@ class VitalProgressRewardModel(PreTrainedRewardModel, VisualVerifier):
         # those differences as large as the embeddings themselves. Zero = no centring.
         self.register_buffer("text_center", torch.zeros(config.text_dim))
         self._text_cache: dict[str, Tensor] = {}
-
-    # ----- text -----
-    def sentence_embeddings(self, texts: list[str]) -> Tensor:
-        """(N, E) frozen sentence embeddings, computed once per distinct text."""
-        new = [t for t in dict.fromkeys(texts) if t not in self._text_cache]
-        if new:
-            for t, emb in zip(new, self.text_encoder(new), strict=True):
-                self._text_cache[t] = emb.detach()
-        return torch.stack([self._text_cache[t] for t in texts]).to(self.text_center.device)
-
-    def set_text_vocabulary(self, texts: list[str]) -> None:
-        """Centre the text conditioning on the mean embedding of the training objectives."""
-        if len(set(texts)) > 1:
-            self.text_center.copy_(self.sentence_embeddings(sorted(set(texts))).mean(0))
-
-    def embed_texts(self, texts: list[str]) -> Tensor:
-        """(N, E) text conditioning: centred, L2-normalised sentence embeddings."""
-        return nn.functional.normalize(self.sentence_embeddings(texts) - self.text_center, dim=-1)
 
     def _texts(self, task: Any, batch_size: int) -> list[str]:
         if isinstance(task, str):
