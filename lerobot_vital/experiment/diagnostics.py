@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from lerobot_vital.steering.interfaces import STATE_KEY
+from lerobot_vital.steering.interfaces import STATE_KEY, image_keys_of
 from lerobot_vital.verifiers.candidates import (
     CandidateSets,
     CandidateSetWriter,
@@ -541,7 +541,7 @@ def lookahead_latents(
             "looking ahead again needs lookahead_actions='requery': the candidate sets keep each "
             "candidate's executed chunk, not its whole horizon"
         )
-    keys = [*wm.camera_keys, *([wm.tactile_key] if wm.tactile_key else []), STATE_KEY]
+    keys = [*image_keys_of(wm), STATE_KEY]
     missing = sorted(({*keys, *sampler.input_keys}) - set(branches.keys))
     if missing:
         raise KeyError(f"the branches lack the policy's keys {missing}; they have {branches.keys}")

@@ -21,7 +21,7 @@ from tqdm import tqdm
 
 from lerobot_vital.scripts._cli import run_cli
 from lerobot_vital.scripts.train_verifiers import held_out_episodes, load_world_model_or_none
-from lerobot_vital.steering.interfaces import LatentWorldModel
+from lerobot_vital.steering.interfaces import LatentWorldModel, image_keys_of
 from lerobot_vital.verifiers import load_tactile_verifier, load_visual_verifier
 from lerobot_vital.verifiers.data import encode_episode, load_episodes, read_episode_labels
 from lerobot_vital.verifiers.evaluation import (
@@ -150,15 +150,7 @@ def run(cfg: EvalVerifiersConfig, world_model: LatentWorldModel | None = None) -
     episode_ids = _episodes_to_eval(cfg, sorted(labels))
     keys = [cfg.image_key]
     if world_model is not None:
-        keys = list(
-            dict.fromkeys(
-                [
-                    cfg.image_key,
-                    *world_model.camera_keys,
-                    *([world_model.tactile_key] if world_model.tactile_key else []),
-                ]
-            )
-        )
+        keys = list(dict.fromkeys([cfg.image_key, *image_keys_of(world_model)]))
     episodes = load_episodes(cfg.dataset_root, cfg.repo_id, episodes=episode_ids, image_keys=keys)
 
     traces: dict[str, list] = {s: [] for s in cfg.sources}

@@ -131,7 +131,7 @@ def imagined_latents(
 
 def run(cfg: TrainLatentVerifierConfig) -> dict:
     from lerobot_vital.experiment.diagnostics import goal_hold_progress, load_steered, staged_ranking
-    from lerobot_vital.steering.interfaces import STATE_KEY
+    from lerobot_vital.steering.interfaces import STATE_KEY, image_keys_of
     from lerobot_vital.verifiers.candidates import candidate_files, rank_candidates
     from lerobot_vital.verifiers.latent_progress import LatentProgressConfig, LatentProgressVerifier
     from lerobot_vital.verifiers.text_encoders import SentenceTextEncoder
@@ -142,8 +142,8 @@ def run(cfg: TrainLatentVerifierConfig) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     policy, _, _ = load_steered(cfg.policy_path, "visual_lookahead", lookahead_draws=1)
     wm = policy.world_model
-    token_keys = list(cfg.latent_keys) or [*wm.camera_keys, *([wm.tactile_key] if wm.tactile_key else [])]
-    known = [*wm.camera_keys, *([wm.tactile_key] if wm.tactile_key else [])]
+    known = image_keys_of(wm)
+    token_keys = list(cfg.latent_keys) or known
     unknown = [k for k in token_keys if k not in known]
     if unknown:
         raise ValueError(f"--latent_keys {unknown} are not the world model's token keys {known}")

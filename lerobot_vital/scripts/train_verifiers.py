@@ -19,7 +19,7 @@ import torch
 from tqdm import tqdm
 
 from lerobot_vital.scripts._cli import run_cli
-from lerobot_vital.steering.interfaces import LatentWorldModel
+from lerobot_vital.steering.interfaces import LatentWorldModel, image_keys_of
 from lerobot_vital.verifiers.candidates import CandidateSets
 from lerobot_vital.verifiers.data import (
     Episode,
@@ -238,15 +238,7 @@ def run(cfg: TrainVerifiersConfig, world_model: LatentWorldModel | None = None) 
 
     keys = [cfg.image_key]
     if world_model is not None:
-        keys = list(
-            dict.fromkeys(
-                [
-                    cfg.image_key,
-                    *world_model.camera_keys,
-                    *([world_model.tactile_key] if world_model.tactile_key else []),
-                ]
-            )
-        )
+        keys = list(dict.fromkeys([cfg.image_key, *image_keys_of(world_model)]))
     episodes = load_episodes(cfg.dataset_root, cfg.repo_id, image_keys=keys)
     val = set(
         held_out_episodes(

@@ -64,6 +64,11 @@ class LatentWorldModel(nn.Module, abc.ABC):
         return out
 
 
+def image_keys_of(world_model: LatentWorldModel) -> list[str]:
+    """The image keys a world model encodes and predicts: its cameras, then its tactile key if it has one."""
+    return [*world_model.camera_keys, *([world_model.tactile_key] if world_model.tactile_key else [])]
+
+
 class VisualVerifier(nn.Module, abc.ABC):
     """Text-conditioned visual reward on (imagined) frames, in [0, 1].
 

@@ -31,6 +31,7 @@ from lerobot_vital.steering.interfaces import (
     LatentWorldModel,
     TactileVerifier,
     VisualVerifier,
+    image_keys_of,
 )
 from lerobot_vital.steering.phases import Phase, PhasePlan, PhaseTracker, load_phase_plans
 from lerobot_vital.steering.sampling import DiffusionSampler
@@ -201,7 +202,7 @@ class VitalSteeredPolicy(PreTrainedPolicy):
                 f"policy.verifier_camera={cfg.verifier_camera!r} is not a world-model camera {wm.camera_keys}"
             )
         if cfg.needs_visual_verifier and isinstance(self.visual_verifier, LatentVisualVerifier):
-            latent_keys = [*wm.camera_keys, *([wm.tactile_key] if wm.tactile_key else []), STATE_KEY]
+            latent_keys = [*image_keys_of(wm), STATE_KEY]
             unknown = [k for k in self.visual_verifier.latent_keys if k not in latent_keys]
             if unknown:
                 raise ValueError(
