@@ -27,6 +27,7 @@ import numpy as np
 import torch
 
 from lerobot_vital.steering.interfaces import STATE_KEY, image_keys_of
+from lerobot_vital.steering.steerer import align_draws
 from lerobot_vital.verifiers.candidates import (
     CandidateSets,
     CandidateSetWriter,
@@ -564,10 +565,9 @@ def lookahead_latents(
         executed = torch.from_numpy(branches.actions[lo:hi, :, :h]).float().flatten(0, 1)
         first = torch.zeros(executed.shape[0], sampler.horizon, executed.shape[-1])
         first[:, start : start + h] = codec.normalize_action(executed)
-        imagined = steerer.lookahead(first, history, wm.encode(obs), num_chunks, generator)
+        imagined = align_draws(steerer.lookahead(first, history, wm.encode(obs), num_chunks, generator))
         for part, latents in zip(parts, imagined, strict=True):
             for key, v in latents.items():
-                v = v.repeat_interleave((hi - lo) * n * m // v.shape[0], dim=0)
                 part.setdefault(key, []).append(v.reshape(hi - lo, n, m, *v.shape[1:]).float().cpu().numpy())
     return [{key: np.concatenate(v) for key, v in part.items()} for part in parts]
 

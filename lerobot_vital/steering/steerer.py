@@ -81,6 +81,13 @@ def tactile_reward(verifier: TactileVerifier, latent: Tensor, texts: Sequence[st
     return torch.nn.functional.cosine_similarity(emb, txt, dim=-1)
 
 
+def align_draws(imagined: list[Latents]) -> list[Latents]:
+    """The latents after each chunk of a lookahead (:meth:`Steerer.lookahead`), every chunk with the final
+    chunk's rows: a chunk before the later chunks' draws is repeated for each of them."""
+    rows = imagined[-1][STATE_KEY].shape[0]
+    return [{k: v.repeat_interleave(rows // v.shape[0], dim=0) for k, v in z.items()} for z in imagined]
+
+
 def _repeat(latents: Latents, n: int) -> Latents:
     return {k: v.repeat_interleave(n, dim=0) for k, v in latents.items()}
 
@@ -175,10 +182,7 @@ class Steerer:
         themselves (no decoding; an earlier chunk's rows repeated for the later chunks' draws)."""
         verifier, final = self.visual_verifier, imagined[-1]
         if isinstance(verifier, LatentVisualVerifier):
-            rows = final[STATE_KEY].shape[0]
-            steps = [
-                {k: v.repeat_interleave(rows // v.shape[0], dim=0) for k, v in z.items()} for z in imagined
-            ]
+            steps = align_draws(imagined)
             scores = [
                 verifier.score_latents(
                     [{k: v[b * n : (b + 1) * n] for k, v in z.items()} for z in steps], text
