@@ -92,41 +92,48 @@ class TrainLatentVerifierConfig:
 
 
 def imagined_latents(
-    files: list[Path], policy, policy_path: str, cache: Path, draw: int, seed: int, keys: list[str]
-) -> tuple[list[dict[str, np.ndarray]], np.ndarray, list[str]]:
-    """The candidate files' imagined latents after each chunk of the lookahead (key -> (S, N, ...) float16
-    each, one draw), their progress (S, N) and texts (S,), imagining each file once: its result is kept in
-    ``cache`` (as ``<chunk>.<key>`` arrays) under a name that depends on the file, the policy, the seed and
-    the draw."""
+    files: list[Path], policy, policy_path: str, cache: Path, draws: int, seed: int, keys: list[str]
+) -> tuple[list[list[dict[str, np.ndarray]]], np.ndarray, list[str]]:
+    """``draws`` imaginations of the candidate files: per draw, the imagined latents after each chunk of
+    the lookahead (key -> (S, N, ...) float16 each); and the sets' progress (S, N) and texts (S,). Each file
+    is read once and each of its draws imagined once: a draw is kept in ``cache`` (as ``<chunk>.<key>``
+    arrays) under a name that depends on the file, the policy, the seed and the draw."""
     from lerobot_vital.experiment.diagnostics import lookahead_latents
     from lerobot_vital.verifiers.candidates import CandidateSets
 
     cache.mkdir(parents=True, exist_ok=True)
-    parts, progress, texts = [], [], []
+    parts: list[list] = [[] for _ in range(draws)]
+    progress, texts = [], []
     for file in files:
         sets = CandidateSets.load(file)
-        tag = f"{file.resolve()}|{Path(policy_path).resolve()}|{seed}|{draw}"
-        stored = cache / f"{file.stem}.{zlib.crc32(tag.encode()):08x}.npz"
-        if not stored.is_file():
-            generator = torch.Generator().manual_seed(seed + 7919 * draw + zlib.crc32(file.stem.encode()))
-            chunks = lookahead_latents(sets, policy, generator)
-            arrays = {
-                f"{j}.{k}": v[:, :, 0].astype(np.float16) for j, c in enumerate(chunks) for k, v in c.items()
-            }
-            tmp = stored.with_name(stored.stem + ".tmp.npz")
-            np.savez(tmp, **arrays)
-            tmp.replace(stored)
-            logger.info("imagined %s (%d steps), draw %d", file, len(sets), draw)
-        with np.load(stored) as z:
-            num_chunks = 1 + max(int(name.split(".", 1)[0]) for name in z.files)
-            missing = [f"{j}.{k}" for j in range(num_chunks) for k in keys if f"{j}.{k}" not in z.files]
-            if missing:
-                raise KeyError(f"{stored}: the imagined latents lack {missing}")
-            parts.append([{k: z[f"{j}.{k}"] for k in keys} for j in range(num_chunks)])
+        for draw in range(draws):
+            tag = f"{file.resolve()}|{Path(policy_path).resolve()}|{seed}|{draw}"
+            stored = cache / f"{file.stem}.{zlib.crc32(tag.encode()):08x}.npz"
+            if not stored.is_file():
+                generator = torch.Generator().manual_seed(seed + 7919 * draw + zlib.crc32(file.stem.encode()))
+                chunks = lookahead_latents(sets, policy, generator)
+                arrays = {
+                    f"{j}.{k}": v[:, :, 0].astype(np.float16)
+                    for j, c in enumerate(chunks)
+                    for k, v in c.items()
+                }
+                tmp = stored.with_name(stored.stem + ".tmp.npz")
+                np.savez(tmp, **arrays)
+                tmp.replace(stored)
+                logger.info("imagined %s (%d steps), draw %d", file, len(sets), draw)
+            with np.load(stored) as z:
+                num_chunks = 1 + max(int(name.split(".", 1)[0]) for name in z.files)
+                missing = [f"{j}.{k}" for j in range(num_chunks) for k in keys if f"{j}.{k}" not in z.files]
+                if missing:
+                    raise KeyError(f"{stored}: the imagined latents lack {missing}")
+                parts[draw].append([{k: z[f"{j}.{k}"] for k in keys} for j in range(num_chunks)])
         progress.append(sets.progress)
         texts += sets.texts
-    trajectory = [{k: np.concatenate([p[j][k] for p in parts]) for k in keys} for j in range(len(parts[0]))]
-    return trajectory, np.concatenate(progress), texts
+    trajectories = [
+        [{k: np.concatenate([p[j][k] for p in draw]) for k in keys} for j in range(len(draw[0]))]
+        for draw in parts
+    ]
+    return trajectories, np.concatenate(progress), texts
 
 
 def run(cfg: TrainLatentVerifierConfig) -> dict:
@@ -149,12 +156,9 @@ def run(cfg: TrainLatentVerifierConfig) -> dict:
         raise ValueError(f"--latent_keys {unknown} are not the world model's token keys {known}")
     keys = [*token_keys, *([STATE_KEY] if cfg.use_state else [])]
     files = candidate_files(cfg.candidates)
-    draws, progress, texts = [], None, []
-    for d in range(cfg.draws):
-        latents, progress, texts = imagined_latents(
-            files, policy, cfg.policy_path, out / "imagined", d, cfg.seed, keys
-        )
-        draws.append(latents)
+    draws, progress, texts = imagined_latents(
+        files, policy, cfg.policy_path, out / "imagined", cfg.draws, cfg.seed, keys
+    )
     tokens = draws[0][-1][token_keys[0]]
     encoder = SentenceTextEncoder(cfg.text_encoder_path)
     config = LatentProgressConfig(
@@ -198,8 +202,8 @@ def run(cfg: TrainLatentVerifierConfig) -> dict:
         if name == "train":
             latents, prog, txt = draws[0], progress, texts
         else:
-            latents, prog, txt = imagined_latents(
-                candidate_files(given), policy, cfg.policy_path, out / "imagined", 0, cfg.seed + 1, keys
+            (latents,), prog, txt = imagined_latents(
+                candidate_files(given), policy, cfg.policy_path, out / "imagined", 1, cfg.seed + 1, keys
             )
         scores = score_latent_sets(model, latents, txt)
         info[f"{name}_ranking"] = staged_ranking(rank_candidates(scores, prog), split)
