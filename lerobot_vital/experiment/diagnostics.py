@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from lerobot_vital.steering.interfaces import STATE_KEY, image_keys_of
+from lerobot_vital.steering.interfaces import STATE_KEY, LatentVisualVerifier, image_keys_of
 from lerobot_vital.steering.steerer import align_draws
 from lerobot_vital.verifiers.candidates import (
     CandidateSets,
@@ -186,8 +186,15 @@ def lookahead_outcome(
         executed.append(second_actions[: len(branch.infos)])
     last_obs, info = branch.observations[-1], branch.infos[-1]
     batch = observation_batch(last_obs, env.task_description)
+    verifier = policy.visual_verifier
     with torch.inference_mode():
-        score = float(policy.visual_verifier.score(batch[camera], text)[0])
+        if isinstance(verifier, LatentVisualVerifier):  # the real observations through the world model
+            ends = [first.observations, branch.observations][-verifier.num_chunks :]
+            trajectory = [real_latents(policy.world_model, o, env.task_description) for o in ends]
+            trajectory = [trajectory[0]] * (verifier.num_chunks - len(trajectory)) + trajectory
+            score = float(verifier.score_latents(trajectory, text)[0])
+        else:
+            score = float(verifier.score(batch[camera], text)[0])
     out = {
         "real_score": score,
         "progress": float(info["progress"]),
@@ -210,8 +217,25 @@ def lookahead_outcome(
     return out
 
 
+def real_latents(world_model, observations: list[dict], instruction: str) -> dict[str, torch.Tensor]:
+    """The world model's latents of the last of ``observations`` (env observations, oldest first), batch
+    of one; a tactile window is taken from the last frames (the oldest repeated when there are too few)."""
+    from lerobot_vital.scripts.record_sim import observation_batch
+    from lerobot_vital.verifiers.data import _to_device, tactile_window_size
+
+    batch = observation_batch(observations[-1], instruction)
+    raw = {k: batch[k] for k in (*world_model.camera_keys, STATE_KEY)}
+    key = world_model.tactile_key
+    if key is not None:
+        window = tactile_window_size(world_model)
+        frames = [observation_batch(o, instruction)[key] for o in observations[-window:]]
+        frames = [frames[0]] * (window - len(frames)) + frames
+        raw[key] = frames[-1] if window == 1 else torch.stack(frames, dim=1)
+    return world_model.encode(_to_device(raw, world_model))
+
+
 #: how an oracle picks the anchor among a steering step's candidates (:class:`OracleSteerer`)
-ORACLE_SCORERS = ("imagined", "verifier", "progress")
+ORACLE_SCORERS = ("imagined", "steered", "verifier", "progress")
 
 
 class RecordingEnv:
@@ -239,7 +263,9 @@ class OracleSteerer:
     """Stands in for a steered policy's visual-lookahead :class:`~lerobot_vital.steering.steerer.Steerer`:
     the same candidates and imagined scores, the anchor picked by ``scorer``, then optionally ViTaL's edit.
 
-    ``scorer``: ``imagined`` keeps the steerer's own choice (with ``edit`` this is ViTaL); ``verifier``
+    ``scorer``: ``imagined`` keeps the steerer's own choice (with ``edit`` this is ViTaL); ``steered`` keeps
+    it too but still executes every candidate for its real outcome (candidate sets of the states the
+    steered policy itself visits); ``verifier``
     picks the best visual-verifier score of the candidate's *real* final frame over the lookahead (a perfect
     world model); ``progress`` the best real goal progress there, ties broken by that score (a perfect world
     model and verifier). ``outcome(chunk, text)`` returns a candidate's real outcome
@@ -290,11 +316,12 @@ class OracleSteerer:
                         "complete": np.asarray([b["complete"] for b in branches]),
                     }
                 self.frames.append((visual_texts[0], stacked, imagined, branch))
-            if self.scorer == "progress":
-                keys = [(o["progress"], o["real_score"]) for o in outcomes]
+            if self.scorer == "steered":
+                best = result.chosen[0]
+            elif self.scorer == "progress":
+                best = max(range(n), key=lambda i: (outcomes[i]["progress"], outcomes[i]["real_score"]))
             else:
-                keys = [(o["real_score"],) for o in outcomes]
-            best = max(range(n), key=keys.__getitem__)
+                best = max(range(n), key=lambda i: outcomes[i]["real_score"])
             result.chosen, result.anchor = [best], result.candidates[best : best + 1]
             result.actions = steerer.sampler.executed(result.anchor)
             record.update(choice=best, outcomes=outcomes)

@@ -6,7 +6,9 @@ reset and a replay), and its real final frames (every camera), the world model's
 real goal progress and its branch (the executed actions and the real observations the world model needs
 to imagine it again or to train on it) are kept (:mod:`lerobot_vital.verifiers.candidates`). The anchor that the episode goes on
 with is picked by ``scorer``: ``progress`` (the simulator's progress at the end of the lookahead) visits
-the states a good steering reaches, which is where a verifier has to tell the candidates apart.
+the states a good steering reaches, which is where a verifier has to tell the candidates apart;
+``steered`` (with ``--edit=true``: ViTaL) goes on with the steered policy's own pick, the states it visits
+with the verifier it has.
 
 The progress model trains on such sets with a ranking loss (``lerobot-vital-train-verifiers
 --progress.candidates='[<output_dir>]'``), and ``benchmarks/bench_verifier_ranking.py`` scores verifiers on
@@ -41,7 +43,8 @@ class RecordCandidatesConfig:
     output_dir: where the per-episode ``seed_<seed>.npz`` files and ``episodes.jsonl`` go.
     task: benchmark task; episodes alternate its two goals.
     num_episodes: episodes, with env seeds ``seed`` .. ``seed + num_episodes - 1``.
-    scorer: how the anchor that is executed is picked: ``progress`` or ``verifier`` (its real-frame score).
+    scorer: how the anchor that is executed is picked: ``progress``, ``verifier`` (its real-frame score) or
+        ``steered`` (the steered policy's own pick from its imagination: the states it visits itself).
     edit: apply the policy's tactile edit to the anchor (ViTaL), as the steered policy would.
     episode_length: step limit; None uses the task's.
     workers: episodes recorded in parallel processes.
@@ -74,9 +77,10 @@ class RecordCandidatesConfig:
     def __post_init__(self) -> None:
         if not self.output_dir:
             raise ValueError("output_dir: give the directory for the candidate sets (--output_dir=...)")
-        if self.scorer not in ("progress", "verifier"):
+        if self.scorer not in ("progress", "verifier", "steered"):
             raise ValueError(
-                f"scorer={self.scorer!r}: expected 'progress' or 'verifier' (both execute the candidates)"
+                f"scorer={self.scorer!r}: expected 'progress', 'verifier' or 'steered' (all execute the "
+                "candidates)"
             )
         if self.num_episodes < 1 or self.workers < 1:
             raise ValueError(f"num_episodes ({self.num_episodes}) and workers ({self.workers}) must be >= 1")

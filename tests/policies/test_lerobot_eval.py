@@ -272,6 +272,12 @@ def test_oracle_anchors_follow_the_simulator_and_the_imagined_one_is_vital(compo
     episode, records = oracle_episode(env, branch_env, look, pre, post, 7, "orange", "imagined", True)
     np.testing.assert_allclose(np.stack(env.prefix), np.stack(vital_prefix), atol=1e-6)
     assert [r["step"] for r in records] == [0, 8] and "choice" not in records[0]
+    # ``steered`` executes every candidate too, and still goes on with ViTaL's own anchor (a fresh policy:
+    # the k-th episode of a policy draws the k-th noise)
+    fresh, pre, post = load_steered(str(bundle), "visual_lookahead")
+    episode, records = oracle_episode(env, branch_env, fresh, pre, post, 7, "orange", "steered", True)
+    np.testing.assert_allclose(np.stack(env.prefix), np.stack(vital_prefix), atol=1e-6)
+    assert all(r["choice"] == r["imagined_choice"] and len(r["outcomes"]) == 3 for r in records)
 
     # The simulator's choice: the best real progress (ties by the real verifier score), executed as is.
     for scorer in ("progress", "verifier"):
@@ -412,6 +418,7 @@ def test_train_latent_verifier_on_candidate_sets_and_steer_with_it(components, t
     from lerobot_vital.scripts.record_candidates import RecordCandidatesConfig, record_candidates
     from lerobot_vital.scripts.train_latent_verifier import TrainLatentVerifierConfig, run
     from lerobot_vital.verifiers import LatentProgressVerifier, load_visual_verifier
+    from lerobot_vital.verifiers.candidates import CandidateSets
 
     bundle = write_bundle(tmp_path / "bundle", num_candidates=3, **_parts(components))
     sets = tmp_path / "candidates"
@@ -451,5 +458,20 @@ def test_train_latent_verifier_on_candidate_sets_and_steer_with_it(components, t
         str(bundle), "vital", visual_verifier_path=str(tmp_path / "latent" / "verifier")
     )
     assert policy.steerer.visual_verifier.num_chunks == 2
+    # ViTaL with it records the candidate sets of the states it visits itself, each candidate's real
+    # outcome scored by the head on the world model's encoding of its real observations
+    steered = record_candidates(
+        RecordCandidatesConfig(
+            policy_path=str(bundle),
+            output_dir=str(tmp_path / "steered"),
+            num_episodes=1,
+            seed=300002,
+            episode_length=16,
+            scorer="steered",
+            edit=True,
+            visual_verifier=str(tmp_path / "latent" / "verifier"),
+        )
+    )
+    assert steered[0]["candidate_sets"] == 2 and len(CandidateSets.load(tmp_path / "steered")) == 2
     with pytest.raises(ValueError, match="--candidates"):
         TrainLatentVerifierConfig(output_dir=str(tmp_path))
