@@ -1,7 +1,12 @@
 import argparse
+from types import SimpleNamespace
+
+import numpy as np
+import torch
 
 from lerobot_vital import VitalSteeredConfig
 from lerobot_vital.experiment.diagnostics import add_common_arguments, component_overrides
+from lerobot_vital.steering.interfaces import STATE_KEY
 
 
 def test_benchmark_flags_override_the_steered_policys_options(tmp_path):
@@ -20,3 +25,45 @@ def test_benchmark_flags_override_the_steered_policys_options(tmp_path):
     assert (config.verifier_camera, config.lookahead_noise) == ("observation.images.wrist", "shared")
     assert (config.lookahead_actions, config.lookahead_draws) == ("planned", 3)
     assert component_overrides(parser.parse_args([])) == {}
+
+
+class _WindowedWorldModel(torch.nn.Module):
+    """Keeps what ``encode`` was given: a world model whose tactile encoder reads a window of frames."""
+
+    camera_keys = ("observation.images.front",)
+    tactile_key = "observation.images.gelsight"
+
+    def __init__(self, window: int) -> None:
+        super().__init__()
+        self.config = SimpleNamespace(tactile_window=window)
+        self.weight = torch.nn.Parameter(torch.zeros(1))
+        self.seen: dict = {}
+
+    def encode(self, observation):
+        self.seen = observation
+        return {k: v.flatten(1).float().mean(1, keepdim=True) for k, v in observation.items()}
+
+
+def _observation(t: int) -> dict:
+    pixels = {k: np.full((8, 8, 3), 10 * t, np.uint8) for k in ("front", "wrist", "gelsight")}
+    return {"pixels": pixels, "agent_pos": np.full(8, t, np.float32)}
+
+
+def test_real_latents_encode_the_last_observation_with_a_tactile_window():
+    from lerobot_vital.experiment.diagnostics import real_latents
+
+    wm = _WindowedWorldModel(window=3)
+    real_latents(wm, [_observation(t) for t in range(5)], "wipe")
+    assert sorted(wm.seen) == sorted([STATE_KEY, *wm.camera_keys, wm.tactile_key])  # the wrist is not read
+    assert wm.seen[STATE_KEY].tolist() == [[4.0] * 8]
+    assert wm.seen["observation.images.front"].shape == (1, 3, 8, 8)
+    window = wm.seen[wm.tactile_key]  # (1, 3, 3, H, W), oldest first
+    assert window.shape == (1, 3, 3, 8, 8)
+    np.testing.assert_allclose(window[0, :, 0, 0, 0] * 255, [20, 30, 40], atol=1e-3)
+    # fewer observations than the window: the oldest is repeated
+    real_latents(wm, [_observation(6), _observation(7)], "wipe")
+    np.testing.assert_allclose(wm.seen[wm.tactile_key][0, :, 0, 0, 0] * 255, [60, 60, 70], atol=1e-3)
+    # a single-frame tactile encoder gets the frame itself
+    single = _WindowedWorldModel(window=1)
+    real_latents(single, [_observation(1)], "wipe")
+    assert single.seen[single.tactile_key].shape == (1, 3, 8, 8)
