@@ -56,6 +56,38 @@ def _drop_source_paths(bundle: Path) -> None:
             config.write_text(json.dumps(data, indent=4) + "\n")
 
 
+def replace_part(bundle: str | Path, part: str, source: str | Path) -> bool:
+    """Make ``<bundle>/<part>`` (a component directory such as ``visual_verifier``) a copy of ``source``.
+
+    The copy is written beside the part and swapped in, so an interrupted call leaves the old part in
+    place. Returns False (and writes nothing) when the part already holds exactly ``source``'s files.
+    """
+    bundle, source = Path(bundle), Path(source)
+    if not (bundle / "config.json").is_file():
+        raise FileNotFoundError(f"bundle: {bundle} has no config.json (not a steered-policy directory)")
+    if not (source / "config.json").is_file():
+        raise FileNotFoundError(f"source: {source} has no config.json (not a component directory)")
+    target = bundle / part
+    files = sorted(p.relative_to(source) for p in source.rglob("*") if p.is_file())
+    if target.is_dir() and files == sorted(p.relative_to(target) for p in target.rglob("*") if p.is_file()):
+        if all((source / f).read_bytes() == (target / f).read_bytes() for f in files):
+            return False
+    tmp = target.with_name(target.name + ".partial")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    shutil.copytree(source, tmp)
+    if target.exists():
+        old = target.with_name(target.name + ".old")
+        if old.exists():
+            shutil.rmtree(old)
+        os.replace(target, old)
+        os.replace(tmp, target)
+        shutil.rmtree(old)
+    else:
+        os.replace(tmp, target)
+    return True
+
+
 def write_bundle(
     output_dir: str | Path,
     *,

@@ -16,6 +16,7 @@ plus rollouts to ``world_model/`` and ``verifiers/``. Stages, in order:
 ``bundle``       base + world model + verifiers + plan in one policy directory  VitalSteeredPolicy.save_pretrained
 ``candidates``   each steering step's candidates executed, labelled, kept       lerobot-vital-record-candidates
 ``latent_verifier`` progress head on the bundle's imagined latents              lerobot-vital-train-latent-verifier
+``bundle_latent`` that head made the bundle's visual verifier                    copied into ``<bundle>/visual_verifier``
 ``eval``         every steering method, 10 trials per goal, fixed seeds          lerobot-eval
 ``report``       tables, plots and JSON in ``benchmarks/results``              lerobot_vital.experiment.report
 """
@@ -49,6 +50,7 @@ STAGES = (
     "bundle",
     "candidates",
     "latent_verifier",
+    "bundle_latent",
     "eval",
     "report",
 )
@@ -500,6 +502,17 @@ class TaskRun:
         if self.cfg.push_to_hub:
             cmd.append(f"--repo_id={self.repo('latent-verifier')}")
         self.run([*cmd, *self.cfg.latent_verifier_args], "latent_verifier.log")
+
+    def stage_bundle_latent(self) -> None:
+        from lerobot_vital.experiment.bundle import replace_part
+
+        if not (self.latent_verifier() / "config.json").is_file():
+            raise FileNotFoundError(
+                f"bundle_latent: no latent verifier at {self.latent_verifier()} (run the 'candidates' and "
+                "'latent_verifier' stages)"
+            )
+        if replace_part(self.bundle(), "visual_verifier", self.latent_verifier()):
+            logger.info("[%s] %s now steers with %s", self.task, self.bundle(), self.latent_verifier())
 
     def method_dir(self, method: str) -> Path:
         """Evaluations of one method, one folder per goal (``<root>/<task>/<eval_name>/<method>``)."""

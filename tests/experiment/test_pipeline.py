@@ -263,10 +263,29 @@ def test_candidate_and_latent_verifier_stages_and_evaluating_with_the_latent_ver
     assert f"--val_candidates=[{tr.candidate_dir('val')}]" in latent
     with pytest.raises(FileNotFoundError, match="eval_verifier=latent: no latent verifier"):
         tr.eval_command("vital", "orange", tmp_path / "out")
+    with pytest.raises(FileNotFoundError, match="bundle_latent: no latent verifier"):
+        tr.stage_bundle_latent()
     tr.latent_verifier().mkdir(parents=True)
-    (tr.latent_verifier() / "config.json").write_text("{}")
+    (tr.latent_verifier() / "config.json").write_text('{"type": "latent_progress"}')
+    (tr.latent_verifier() / "model.safetensors").write_bytes(b"head")
     tr.stage_latent_verifier()  # trained: nothing to do
     assert len(calls) == 3
+
+    # bundle_latent: the head replaces the bundle's visual verifier, its other parts untouched
+    with pytest.raises(FileNotFoundError, match="has no config.json"):
+        tr.stage_bundle_latent()
+    (tr.bundle() / "visual_verifier").mkdir(parents=True)
+    (tr.bundle() / "config.json").write_text("{}")
+    (tr.bundle() / "visual_verifier" / "config.json").write_text('{"type": "vital_progress"}')
+    (tr.bundle() / "visual_verifier" / "frames.bin").write_bytes(b"old")
+    tr.stage_bundle_latent()
+    shipped = tr.bundle() / "visual_verifier"
+    assert sorted(p.name for p in shipped.iterdir()) == ["config.json", "model.safetensors"]
+    assert (shipped / "model.safetensors").read_bytes() == b"head"
+    assert sorted(p.name for p in tr.bundle().iterdir()) == ["config.json", "visual_verifier"]
+    from lerobot_vital.experiment.bundle import replace_part
+
+    assert not replace_part(tr.bundle(), "visual_verifier", tr.latent_verifier())  # already there
     cmd = tr.eval_command("vital", "orange", tmp_path / "out")
     assert f"--policy.visual_verifier_path={tr.latent_verifier()}" in cmd
     assert not any("visual_verifier_path" in a for a in tr.eval_command("base", "orange", tmp_path / "out"))
