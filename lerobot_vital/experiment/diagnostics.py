@@ -160,7 +160,8 @@ def lookahead_outcome(
     """What one candidate really does over the lookahead, as the world model imagines it: rebuild the
     state after ``prefix``, execute ``chunk`` (1, n, A normalised), then one chunk the base policy samples
     (noise from ``gen``) on the real observations it led to. Returns the visual verifier's score of the real
-    final frame under ``text`` and the simulator's outcome (goal progress, object held, visual success, and
+    final frame under ``text`` (a latent verifier's: of the world model's encoding of the real observations
+    after each chunk) and the simulator's outcome (goal progress, object held, visual success, and
     for wiping the erased share of what contact success needs); with ``cameras``, also ``frames``: each
     camera's real final frame, (3, H, W) uint8; with ``branch_keys`` (the world model's observation keys),
     also ``branch``: the executed raw actions (L, A), the observation of those keys after the first chunk
