@@ -56,6 +56,20 @@ def _drop_source_paths(bundle: Path) -> None:
             config.write_text(json.dumps(data, indent=4) + "\n")
 
 
+def _swap_in(tmp: Path, target: Path) -> None:
+    """Put the complete directory ``tmp`` at ``target``, the old ``target`` (if any) kept until then."""
+    if target.exists():
+        old = target.with_name(target.name + ".old")
+        if old.exists():
+            shutil.rmtree(old)
+        os.replace(target, old)
+        os.replace(tmp, target)
+        shutil.rmtree(old)
+    else:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(tmp, target)
+
+
 def replace_part(bundle: str | Path, part: str, source: str | Path) -> bool:
     """Make ``<bundle>/<part>`` (a component directory such as ``visual_verifier``) a copy of ``source``.
 
@@ -76,15 +90,7 @@ def replace_part(bundle: str | Path, part: str, source: str | Path) -> bool:
     if tmp.exists():
         shutil.rmtree(tmp)
     shutil.copytree(source, tmp)
-    if target.exists():
-        old = target.with_name(target.name + ".old")
-        if old.exists():
-            shutil.rmtree(old)
-        os.replace(target, old)
-        os.replace(tmp, target)
-        shutil.rmtree(old)
-    else:
-        os.replace(tmp, target)
+    _swap_in(tmp, target)
     return True
 
 
@@ -136,14 +142,5 @@ def write_bundle(
     _drop_source_paths(tmp)
     if dtype != "float32":
         cast_safetensors(tmp, dtype)
-    if output_dir.exists():
-        old = output_dir.with_name(output_dir.name + ".old")
-        if old.exists():
-            shutil.rmtree(old)
-        os.replace(output_dir, old)
-        os.replace(tmp, output_dir)
-        shutil.rmtree(old)
-    else:
-        output_dir.parent.mkdir(parents=True, exist_ok=True)
-        os.replace(tmp, output_dir)
+    _swap_in(tmp, output_dir)
     return output_dir
