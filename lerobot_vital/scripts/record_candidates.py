@@ -13,7 +13,8 @@ with the verifier it has.
 The progress model trains on such sets with a ranking loss (``lerobot-vital-train-verifiers
 --progress.candidates='[<output_dir>]'``), and ``benchmarks/bench_verifier_ranking.py`` scores verifiers on
 them. Keep their seeds apart from the evaluations' (lerobot-eval uses 100000+, the branch-and-compare
-benchmarks 200000+). One file per episode (``seed_<seed>.npz``): an interrupted run resumes with the
+benchmarks 200000+). One file per episode (``seed_<seed>.npz``, with its outcome beside it in
+``seed_<seed>.json`` and all outcomes in ``episodes.jsonl``): an interrupted run resumes with the
 episodes it has not written.
 
     lerobot-vital-record-candidates --policy_path=checkpoints/vital_sim/wipe \\
@@ -40,7 +41,8 @@ class RecordCandidatesConfig:
     """Args:
     policy_path: a ``vital_steered`` policy directory (its base policy samples the candidates, its world
         model imagines them, its visual verifier breaks the ``progress`` scorer's ties).
-    output_dir: where the per-episode ``seed_<seed>.npz`` files and ``episodes.jsonl`` go.
+    output_dir: where the per-episode ``seed_<seed>.npz`` files, their ``seed_<seed>.json`` outcomes and
+        ``episodes.jsonl`` go.
     task: benchmark task; episodes alternate its two goals.
     num_episodes: episodes, with env seeds ``seed`` .. ``seed + num_episodes - 1``.
     scorer: how the anchor that is executed is picked: ``progress``, ``verifier`` (its real-frame score) or
@@ -94,6 +96,10 @@ def episode_file(output_dir: str | Path, seed: int) -> Path:
     return Path(output_dir) / f"seed_{seed}.npz"
 
 
+def outcome_file(output_dir: str | Path, seed: int) -> Path:
+    return Path(output_dir) / f"seed_{seed}.json"
+
+
 _WORKER: dict = {}
 
 
@@ -120,8 +126,45 @@ def _record_episode(job: tuple[int, int]) -> dict:
     episode, _ = oracle_episode(
         env, branch_env, policy, pre, post, seed, goal, cfg.scorer, cfg.edit, candidate_sets=writer
     )
+    outcome = {**episode, "candidate_sets": len(writer)}
+    # the outcome goes down before the sets: a file that exists always has its outcome beside it
+    sidecar = outcome_file(cfg.output_dir, seed)
+    tmp = sidecar.with_name(sidecar.name + ".tmp")
+    tmp.write_text(json.dumps(outcome))
+    tmp.replace(sidecar)
     writer.build().save(episode_file(cfg.output_dir, seed))
-    return {**episode, "candidate_sets": len(writer)}
+    return outcome
+
+
+def write_episode_log(output_dir: str | Path) -> list[dict]:
+    """Rewrite ``episodes.jsonl`` (atomically) with the outcome of every episode whose sets are on disk, in
+    seed order, from the outcome written beside each file (or, for files recorded without one, the
+    log's own line). Returns the outcomes; a file with neither is named in a warning."""
+    out = Path(output_dir)
+    log = out / "episodes.jsonl"
+    logged = {}
+    if log.is_file():
+        for line in log.read_text().splitlines():
+            if line.strip():
+                logged[json.loads(line)["seed"]] = json.loads(line)
+    outcomes = []
+    for file in sorted(out.glob("seed_*.npz")):
+        if file.name.endswith(".tmp.npz"):
+            continue
+        seed = int(file.stem.split("_", 1)[1])
+        sidecar = outcome_file(out, seed)
+        if sidecar.is_file():
+            outcomes.append(json.loads(sidecar.read_text()))
+        elif seed in logged:
+            outcomes.append(logged[seed])
+        else:
+            logger.warning(
+                "%s: its episode's outcome was not kept (no %s, no line in %s)", file, sidecar.name, log
+            )
+    tmp = log.with_name(log.name + ".tmp")
+    tmp.write_text("".join(json.dumps(o) + "\n" for o in outcomes))
+    tmp.replace(log)
+    return outcomes
 
 
 def record_candidates(cfg: RecordCandidatesConfig) -> list[dict]:
@@ -133,6 +176,7 @@ def record_candidates(cfg: RecordCandidatesConfig) -> list[dict]:
     ]
     if len(jobs) < cfg.num_episodes:
         logger.info("%d of %d episodes already in %s", cfg.num_episodes - len(jobs), cfg.num_episodes, out)
+    write_episode_log(out)
     if not jobs:
         return []
     (out / "record_config.json").write_text(json.dumps(draccus.encode(cfg), indent=2))
@@ -141,8 +185,7 @@ def record_candidates(cfg: RecordCandidatesConfig) -> list[dict]:
     with ctx.Pool(min(cfg.workers, len(jobs)), initializer=_init_worker, initargs=(cfg,)) as pool:
         for episode in pool.imap_unordered(_record_episode, jobs):
             done.append(episode)
-            with (out / "episodes.jsonl").open("a") as f:
-                f.write(json.dumps(episode) + "\n")
+            write_episode_log(out)
             logger.info(
                 "seed %d %s: %d candidate sets, success %s, progress %.2f (%d/%d)",
                 episode["seed"],

@@ -385,7 +385,9 @@ def test_record_candidates_writes_one_file_per_episode_and_resumes(components, t
     from lerobot_vital.scripts.record_candidates import (
         RecordCandidatesConfig,
         episode_file,
+        outcome_file,
         record_candidates,
+        write_episode_log,
     )
     from lerobot_vital.verifiers.candidates import CandidateSets
 
@@ -400,11 +402,22 @@ def test_record_candidates_writes_one_file_per_episode_and_resumes(components, t
     sets = CandidateSets.load(out)
     assert len(sets) == 4 and sets.seeds.tolist() == [300000, 300000, 300001, 300001]
     assert sets.progress.shape == (4, 3) and sorted(sets.imagined) == sorted(sets.frames)
-    # an interrupted run resumes with the episodes it has not written
+    log = out / "episodes.jsonl"
+    lines = [json.loads(line) for line in log.read_text().splitlines()]
+    assert [e["seed"] for e in lines] == [300000, 300001]
+    # an interrupted run resumes with the episodes it has not written, and logs each episode once
     episode_file(out, 300001).unlink()
     again = record_candidates(cfg)
     assert [e["seed"] for e in again] == [300001] and record_candidates(cfg) == []
     np.testing.assert_array_equal(CandidateSets.load(out).progress, sets.progress)
+    assert [json.loads(line)["seed"] for line in log.read_text().splitlines()] == [300000, 300001]
+    # killed between a worker's file and the log's line: the outcome beside the file restores the line
+    log.write_text(json.dumps(lines[0]) + "\n")
+    assert record_candidates(cfg) == []
+    assert [json.loads(line) for line in log.read_text().splitlines()] == [lines[0], again[0]]
+    # a file from before the outcomes were kept beside it keeps its log line
+    outcome_file(out, 300000).unlink()
+    assert write_episode_log(out) == [lines[0], again[0]]
     with pytest.raises(ValueError, match="scorer"):
         RecordCandidatesConfig(policy_path=str(bundle), output_dir=str(out), scorer="imagined")
 
