@@ -19,17 +19,23 @@ model alone, without the policy's second chunk sampled on an imagined frame, and
 same candidates. ``--lookahead_policy`` imagines them again as that steered policy does, from each
 candidate's executed chunk and the policy's later chunks on the imagined frames (``lookahead_again``), so
 its lookahead options (``--lookahead_draws``: a candidate scored by the mean over several draws of its
-later chunks; ``--lookahead_noise``) are compared on the same candidates.
+later chunks; ``--lookahead_noise``) are compared on the same candidates. ``--latent_heads`` (progress
+verifiers on the world model's imagined latents, ``lerobot-vital-train-latent-verifier``) rank the same
+candidates imagined once as ``--lookahead_policy`` imagines them (one draw, seed ``--seed``; the latents kept
+in ``--latent_cache``).
 
     python benchmarks/bench_verifier_ranking.py \\
         --candidates=benchmarks/results/diagnostics/candidates_wipe.verifier+edit.npz \\
         --verifiers checkpoints/vital_sim/wipe/visual_verifier outputs/wrist+outputs/front
+    python benchmarks/bench_verifier_ranking.py --candidates outputs/candidates/steered/*.npz \
+        --lookahead_policy=checkpoints/vital_sim/wipe --latent_heads outputs/latent_verifier/verifier --seed=1
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import tempfile
 import time
 from pathlib import Path
 
@@ -47,8 +53,14 @@ from lerobot_vital.experiment.diagnostics import (
     staged_ranking,
     write_json,
 )
+from lerobot_vital.scripts.train_latent_verifier import held_out_ranking
 from lerobot_vital.verifiers import load_visual_verifier
-from lerobot_vital.verifiers.candidates import CandidateSets, rank_candidates, score_candidates
+from lerobot_vital.verifiers.candidates import (
+    CandidateSets,
+    candidate_files,
+    rank_candidates,
+    score_candidates,
+)
 from lerobot_vital.world_model import load_world_model
 
 
@@ -73,7 +85,13 @@ def main() -> None:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--candidates", nargs="+", required=True, help="candidate-set .npz files")
-    parser.add_argument("--verifiers", nargs="+", required=True, help="path[@camera][+path[@camera]...]")
+    parser.add_argument("--verifiers", nargs="*", default=[], help="path[@camera][+path[@camera]...]")
+    parser.add_argument(
+        "--latent_heads", nargs="*", default=[], help="latent progress verifiers (need --lookahead_policy)"
+    )
+    parser.add_argument(
+        "--latent_cache", default=None, help="where the latents the heads read are kept (default: a temp dir)"
+    )
     parser.add_argument(
         "--world_models", nargs="*", default=[], help="world models that imagine the candidates again"
     )
@@ -94,6 +112,10 @@ def main() -> None:
         "--out", default=str(Path(__file__).parent / "results" / "diagnostics" / "verifier_ranking_wipe.json")
     )
     args = parser.parse_args()
+    if not args.verifiers and not args.latent_heads:
+        parser.error("give --verifiers or --latent_heads")
+    if args.latent_heads and not args.lookahead_policy:
+        parser.error("--latent_heads: the heads read latents imagined by a policy; give --lookahead_policy")
     torch.set_num_threads(args.threads)
     sets = CandidateSets.load(args.candidates)
     split = goal_hold_progress(args.task)
@@ -107,7 +129,7 @@ def main() -> None:
             f"{time.perf_counter() - start:.0f} s"
         )
         views[f"re-imagined by {path}"] = ([dataclasses.replace(sets, imagined=imagined)], "imagined")
-    if args.lookahead_policy:
+    if args.lookahead_policy and args.verifiers:
         start = time.perf_counter()
         given = {"lookahead_draws": args.lookahead_draws, "lookahead_noise": args.lookahead_noise}
         policy, _, _ = load_steered(
@@ -135,6 +157,38 @@ def main() -> None:
                 "seconds": time.perf_counter() - start,
                 **staged_ranking(rank_candidates(scores, sets.progress), split),
             }
+    if args.latent_heads:
+        latent_policy, _, _ = load_steered(
+            args.lookahead_policy,
+            "visual_lookahead",
+            lookahead_draws=1,
+            **({"lookahead_noise": args.lookahead_noise} if args.lookahead_noise else {}),
+        )
+        with tempfile.TemporaryDirectory() as tmp:
+            cache = Path(args.latent_cache or tmp)
+            for path in args.latent_heads:
+                head = load_visual_verifier(path)
+                if not hasattr(head, "latent_keys"):
+                    parser.error(
+                        f"--latent_heads {path}: not a latent progress verifier ({type(head).__name__})"
+                    )
+                start = time.perf_counter()
+                r = held_out_ranking(
+                    head,
+                    candidate_files(args.candidates),
+                    latent_policy,
+                    args.lookahead_policy,
+                    cache,
+                    args.seed,
+                    args.task,
+                )
+                results[path] = {
+                    "imagined latents": {
+                        "seconds": time.perf_counter() - start,
+                        "cameras": head.latent_keys,
+                        **r,
+                    }
+                }
     header = [
         "verifier",
         "frames",
@@ -192,6 +246,7 @@ def main() -> None:
             "lookahead_policy": args.lookahead_policy,
             "lookahead_draws": args.lookahead_draws,
             "lookahead_noise": args.lookahead_noise,
+            "latent_heads": args.latent_heads,
             "seed": args.seed,
             "verifiers": results,
             "imagination_fidelity": fidelity,

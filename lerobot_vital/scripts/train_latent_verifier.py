@@ -136,6 +136,22 @@ def imagined_latents(
     return trajectories, np.concatenate(progress), texts
 
 
+def held_out_ranking(
+    model, files: list[Path], policy, policy_path: str, cache: Path, seed: int, task: str
+) -> dict:
+    """How ``model`` (a latent progress verifier) ranks the candidates of ``files`` by their real progress,
+    each imagined once as ``policy`` imagines it (draw seed ``seed``, latents kept in ``cache``), over all
+    steps and split at the task's stage progress (:func:`~lerobot_vital.experiment.diagnostics.staged_ranking`)."""
+    from lerobot_vital.experiment.diagnostics import goal_hold_progress, staged_ranking
+    from lerobot_vital.verifiers.candidates import rank_candidates
+    from lerobot_vital.verifiers.training import score_latent_sets
+
+    keys = [*model.latent_keys, *([model.config.state_key] if model.config.state_key else [])]
+    (latents,), progress, texts = imagined_latents(files, policy, policy_path, cache, 1, seed, keys)
+    scores = score_latent_sets(model, latents, texts)
+    return staged_ranking(rank_candidates(scores, progress), goal_hold_progress(task))
+
+
 def run(cfg: TrainLatentVerifierConfig) -> dict:
     from lerobot_vital.experiment.diagnostics import goal_hold_progress, load_steered, staged_ranking
     from lerobot_vital.steering.interfaces import STATE_KEY, image_keys_of
@@ -195,19 +211,23 @@ def run(cfg: TrainLatentVerifierConfig) -> dict:
         "candidates_per_set": int(progress.shape[1]),
         "final_loss": float(np.mean(losses[-50:])),
     }
-    split = goal_hold_progress(cfg.task)
     for name, given in (("train", cfg.candidates), ("val", cfg.val_candidates)):
         if not given:
             continue
         if name == "train":
-            latents, prog, txt = draws[0], progress, texts
+            scores = score_latent_sets(model, draws[0], texts)
+            r = staged_ranking(rank_candidates(scores, progress), goal_hold_progress(cfg.task))
         else:
-            (latents,), prog, txt = imagined_latents(
-                candidate_files(given), policy, cfg.policy_path, out / "imagined", 1, cfg.seed + 1, keys
+            r = held_out_ranking(
+                model,
+                candidate_files(given),
+                policy,
+                cfg.policy_path,
+                out / "imagined",
+                cfg.seed + 1,
+                cfg.task,
             )
-        scores = score_latent_sets(model, latents, txt)
-        info[f"{name}_ranking"] = staged_ranking(rank_candidates(scores, prog), split)
-        r = info[f"{name}_ranking"]
+        info[f"{name}_ranking"] = r
         logger.info(
             "%s: rank correlation %+.3f ± %.3f over %d sets, pick's shortfall %.3f (a random pick's %.3f)",
             name,
