@@ -7,6 +7,9 @@
 # for training, recorded with the bundle, then the head):
 #   lerobot-vital-experiment --config_path=configs/experiment/wipe_bundle.yaml --stages='[candidates,latent_verifier]'
 # and ViTaL with it: --stages='[eval,report]' --use_bundle=true --eval_verifier=latent --eval_name=eval_latent
+# A second round on the states ViTaL reaches with that head (10 steered episodes, seeds 300050-300059,
+# every candidate executed and labelled, then a second head on the training and steered sets):
+#   ... --stages='[candidates,latent_verifier]' --steered_candidate_episodes=10
 root: outputs/vital_sim_wipe
 tasks: [wipe]
 stages: [demos, base, world_model, ablations, verifiers, eval_models, bundle]

@@ -15,7 +15,8 @@ plus rollouts to ``world_model/`` and ``verifiers/``. Stages, in order:
 ``eval_models``  world-model metrics and verifier preference accuracy           lerobot-vital-eval-*
 ``bundle``       base + world model + verifiers + plan in one policy directory  VitalSteeredPolicy.save_pretrained
 ``candidates``   each steering step's candidates executed, labelled, kept       lerobot-vital-record-candidates
-``latent_verifier`` progress head on the bundle's imagined latents              lerobot-vital-train-latent-verifier
+``latent_verifier`` progress head on the bundle's imagined latents (a second   lerobot-vital-train-latent-verifier
+                 round on ViTaL's own states: ``steered_candidate_episodes``)
 ``bundle_latent`` that head made the bundle's visual verifier                    copied into ``<bundle>/visual_verifier``
 ``eval``         every steering method, 10 trials per goal, fixed seeds          lerobot-eval
 ``report``       tables, plots and JSON in ``benchmarks/results``              lerobot_vital.experiment.report
@@ -115,6 +116,11 @@ class ExperimentConfig:
             training episodes after them (apart from the evaluations' 100000+ and the benchmarks' 200000+).
         candidate_workers: episodes recorded at once.
         latent_verifier_args: extra ``lerobot-vital-train-latent-verifier`` arguments.
+        steered_candidate_episodes: with more than 0, ``latent_verifier`` runs a second round: that many
+            episodes steered by ViTaL with the first head (``--scorer=steered --edit=true``, seeds after the
+            training seeds), every candidate executed and labelled, then a second head on the training
+            and the steered sets (``<task>/latent_verifier_2``), which ``bundle_latent`` ships and
+            ``eval_verifier=latent`` evaluates.
         eval_verifier: the visual verifier the steered methods are evaluated with: ``progress`` (the
             ``verifiers`` stage's, or the bundle's) or ``latent`` (the ``latent_verifier`` stage's).
     """
@@ -160,6 +166,7 @@ class ExperimentConfig:
     candidate_seed: int = 300010
     candidate_workers: int = 2
     latent_verifier_args: list[str] = field(default_factory=list)
+    steered_candidate_episodes: int = 0
     eval_verifier: str = "progress"
 
     def __post_init__(self) -> None:
@@ -461,47 +468,74 @@ class TaskRun:
         """Candidate sets recorded with the bundle (``train`` or ``val``)."""
         return self.dir / "candidates" / split
 
-    def latent_verifier(self) -> Path:
-        return self.dir / "latent_verifier" / "verifier"
+    def latent_verifier(self, round: int | None = None) -> Path:
+        """The latent progress head of ``round`` (1, or 2 on the steered sets); None: the last round's,
+        the one ``bundle_latent`` ships and ``eval_verifier=latent`` evaluates."""
+        last = 2 if self.cfg.steered_candidate_episodes > 0 else 1
+        round = last if round is None else round
+        return self.dir / ("latent_verifier" if round == 1 else f"latent_verifier_{round}") / "verifier"
+
+    def record_candidates(self, split: str, seed: int, episodes: int, *extra: str) -> None:
+        """Candidate sets of ``episodes`` episodes from ``seed`` into :meth:`candidate_dir` (``split``),
+        unless that many are there; resumable, the recorder skips the episodes it has written."""
+        out = self.candidate_dir(split)
+        if episodes <= 0 or len(list(out.glob("seed_*[0-9].npz"))) >= episodes:
+            return
+        self.run(
+            [
+                _bin("lerobot-vital-record-candidates"),
+                f"--policy_path={self.bundle()}",
+                f"--output_dir={out}",
+                f"--task={self.task}",
+                f"--num_episodes={episodes}",
+                f"--seed={seed}",
+                f"--workers={self.cfg.candidate_workers}",
+                *extra,
+            ],
+            f"candidates_{split}.log",
+        )
 
     def stage_candidates(self) -> None:
         cfg = self.cfg
-        splits = (
-            ("val", cfg.candidate_seed, cfg.candidate_val_episodes),
-            ("train", cfg.candidate_seed + cfg.candidate_val_episodes, cfg.candidate_episodes),
+        self.record_candidates("val", cfg.candidate_seed, cfg.candidate_val_episodes)
+        self.record_candidates(
+            "train", cfg.candidate_seed + cfg.candidate_val_episodes, cfg.candidate_episodes
         )
-        for split, seed, episodes in splits:
-            out = self.candidate_dir(split)
-            if episodes <= 0 or len(list(out.glob("seed_*[0-9].npz"))) >= episodes:
-                continue
-            self.run(  # resumable: the recorder skips the episodes it has written
-                [
-                    _bin("lerobot-vital-record-candidates"),
-                    f"--policy_path={self.bundle()}",
-                    f"--output_dir={out}",
-                    f"--task={self.task}",
-                    f"--num_episodes={episodes}",
-                    f"--seed={seed}",
-                    f"--workers={cfg.candidate_workers}",
-                ],
-                f"candidates_{split}.log",
-            )
 
     def stage_latent_verifier(self) -> None:
-        if (self.latent_verifier() / "config.json").is_file():
+        cfg = self.cfg
+        self.train_latent_verifier(1, [self.candidate_dir("train")])
+        if cfg.steered_candidate_episodes <= 0:
+            return
+        # the second round: the states ViTaL reaches steering with the first head, executed and labelled
+        self.record_candidates(
+            "steered",
+            cfg.candidate_seed + cfg.candidate_val_episodes + cfg.candidate_episodes,
+            cfg.steered_candidate_episodes,
+            "--scorer=steered",
+            "--edit=true",
+            f"--visual_verifier={self.latent_verifier(1)}",
+        )
+        self.train_latent_verifier(2, [self.candidate_dir("train"), self.candidate_dir("steered")])
+
+    def train_latent_verifier(self, round: int, candidates: list[Path]) -> None:
+        out = self.latent_verifier(round)
+        if (out / "config.json").is_file():
             return
         cmd = [
             _bin("lerobot-vital-train-latent-verifier"),
             f"--policy_path={self.bundle()}",
             f"--task={self.task}",
-            f"--candidates=[{self.candidate_dir('train')}]",
-            f"--output_dir={self.latent_verifier().parent}",
+            f"--candidates=[{','.join(str(c) for c in candidates)}]",
+            f"--output_dir={out.parent}",
         ]
         if self.cfg.candidate_val_episodes > 0:
             cmd.append(f"--val_candidates=[{self.candidate_dir('val')}]")
         if self.cfg.push_to_hub:
-            cmd.append(f"--repo_id={self.repo('latent-verifier')}")
-        self.run([*cmd, *self.cfg.latent_verifier_args], "latent_verifier.log")
+            cmd.append(
+                f"--repo_id={self.repo('latent-verifier' if round == 1 else f'latent-verifier-{round}')}"
+            )
+        self.run([*cmd, *self.cfg.latent_verifier_args], f"{out.parent.name}.log")
 
     def stage_bundle_latent(self) -> None:
         from lerobot_vital.experiment.bundle import replace_part

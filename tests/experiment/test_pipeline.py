@@ -291,3 +291,47 @@ def test_candidate_and_latent_verifier_stages_and_evaluating_with_the_latent_ver
     assert not any("visual_verifier_path" in a for a in tr.eval_command("base", "orange", tmp_path / "out"))
     with pytest.raises(ValueError, match="eval_verifier"):
         ExperimentConfig(eval_verifier="clip")
+
+
+def test_latent_verifier_second_round_on_the_states_vital_reaches_with_the_first_head(tmp_path, monkeypatch):
+    cfg = ExperimentConfig(
+        root=str(tmp_path),
+        tasks=["wipe"],
+        use_bundle=True,
+        bundle_dir=str(tmp_path / "b"),
+        candidate_episodes=3,
+        candidate_val_episodes=2,
+        steered_candidate_episodes=4,
+        eval_verifier="latent",
+    )
+    tr = TaskRun(cfg, "wipe")
+    calls = []
+    monkeypatch.setattr(tr, "run", lambda cmd, log: calls.append((cmd, log)))
+
+    def trained(path):
+        path.mkdir(parents=True)
+        (path / "config.json").write_text('{"type": "latent_progress"}')
+
+    first, second = tr.latent_verifier(1), tr.latent_verifier(2)
+    assert tr.latent_verifier() == second and first.parent.name == "latent_verifier"
+    tr.stage_latent_verifier()
+    (cmd, log), (record, _), (cmd2, log2) = calls  # the run only records here; the heads appear below
+    assert log == "latent_verifier.log" and f"--output_dir={first.parent}" in cmd
+    assert f"--candidates=[{tr.candidate_dir('train')}]" in cmd
+    assert record[0].endswith("lerobot-vital-record-candidates")
+    assert f"--output_dir={tr.candidate_dir('steered')}" in record
+    assert "--seed=300015" in record and "--num_episodes=4" in record  # after the training seeds
+    assert {"--scorer=steered", "--edit=true", f"--visual_verifier={first}"} <= set(record)
+    assert log2 == "latent_verifier_2.log" and f"--output_dir={second.parent}" in cmd2
+    assert f"--candidates=[{tr.candidate_dir('train')},{tr.candidate_dir('steered')}]" in cmd2
+    assert f"--val_candidates=[{tr.candidate_dir('val')}]" in cmd2
+    # with both heads trained and the steered episodes recorded, nothing is run again
+    trained(first)
+    trained(second)
+    for i in range(4):
+        tr.candidate_dir("steered").mkdir(parents=True, exist_ok=True)
+        (tr.candidate_dir("steered") / f"seed_{300015 + i}.npz").write_bytes(b"")
+    calls.clear()
+    tr.stage_latent_verifier()
+    assert calls == []
+    assert f"--policy.visual_verifier_path={second}" in tr.eval_command("vital", "orange", tmp_path / "out")
