@@ -465,8 +465,14 @@ def test_train_latent_verifier_on_candidate_sets_and_steer_with_it(components, t
     def imagine_nothing(*args, **kwargs):
         raise AssertionError("the kept imagination should have been used")
 
+    first = load_visual_verifier(tmp_path / "latent" / "verifier").state_dict()
     monkeypatch.setattr(diagnostics, "lookahead_latents", imagine_nothing)
     assert run(cfg)["sets"] == 4
+    # the same head, although this time nothing was imagined before it was built
+    again = load_visual_verifier(tmp_path / "latent" / "verifier").state_dict()
+    assert sorted(again) == sorted(first)
+    for name, tensor in first.items():
+        torch.testing.assert_close(again[name], tensor, msg=name)
     policy, pre, _ = load_steered(
         str(bundle), "vital", visual_verifier_path=str(tmp_path / "latent" / "verifier")
     )
