@@ -231,7 +231,8 @@ def test_rollout_checkpoints_are_spaced_or_named_and_resume_extends_the_schedule
     assert calls[0][1] == f"--config_path={ckpts / 'last' / 'pretrained_model' / 'train_config.json'}"
 
 
-def test_candidate_and_latent_verifier_stages_and_evaluating_with_the_latent_verifier(tmp_path, monkeypatch):
+def _latent_run(tmp_path, **overrides) -> TaskRun:
+    """A wiping run on a bundle, 2 validation and 3 training candidate episodes, evaluated with the head."""
     cfg = ExperimentConfig(
         root=str(tmp_path),
         tasks=["wipe"],
@@ -240,8 +241,13 @@ def test_candidate_and_latent_verifier_stages_and_evaluating_with_the_latent_ver
         candidate_episodes=3,
         candidate_val_episodes=2,
         eval_verifier="latent",
+        **overrides,
     )
-    tr = TaskRun(cfg, "wipe")
+    return TaskRun(cfg, "wipe")
+
+
+def test_candidate_and_latent_verifier_stages_and_evaluating_with_the_latent_verifier(tmp_path, monkeypatch):
+    tr = _latent_run(tmp_path)
     calls = []
     monkeypatch.setattr(tr, "run", lambda cmd, log: calls.append(cmd))
     tr.stage_candidates()
@@ -294,17 +300,7 @@ def test_candidate_and_latent_verifier_stages_and_evaluating_with_the_latent_ver
 
 
 def test_latent_verifier_second_round_on_the_states_vital_reaches_with_the_first_head(tmp_path, monkeypatch):
-    cfg = ExperimentConfig(
-        root=str(tmp_path),
-        tasks=["wipe"],
-        use_bundle=True,
-        bundle_dir=str(tmp_path / "b"),
-        candidate_episodes=3,
-        candidate_val_episodes=2,
-        steered_candidate_episodes=4,
-        eval_verifier="latent",
-    )
-    tr = TaskRun(cfg, "wipe")
+    tr = _latent_run(tmp_path, steered_candidate_episodes=4)
     calls = []
     monkeypatch.setattr(tr, "run", lambda cmd, log: calls.append((cmd, log)))
 
