@@ -17,6 +17,8 @@ import torch
 from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 
+from lerobot_vital.world_model.cache import swap_in_dir
+
 DTYPES = {"float32": torch.float32, "float16": torch.float16, "bfloat16": torch.bfloat16}
 
 
@@ -56,20 +58,6 @@ def _drop_source_paths(bundle: Path) -> None:
             config.write_text(json.dumps(data, indent=4) + "\n")
 
 
-def _swap_in(tmp: Path, target: Path) -> None:
-    """Put the complete directory ``tmp`` at ``target``, the old ``target`` (if any) kept until then."""
-    if target.exists():
-        old = target.with_name(target.name + ".old")
-        if old.exists():
-            shutil.rmtree(old)
-        os.replace(target, old)
-        os.replace(tmp, target)
-        shutil.rmtree(old)
-    else:
-        target.parent.mkdir(parents=True, exist_ok=True)
-        os.replace(tmp, target)
-
-
 def replace_part(bundle: str | Path, part: str, source: str | Path) -> bool:
     """Make ``<bundle>/<part>`` (a component directory such as ``visual_verifier``) a copy of ``source``.
 
@@ -90,7 +78,7 @@ def replace_part(bundle: str | Path, part: str, source: str | Path) -> bool:
     if tmp.exists():
         shutil.rmtree(tmp)
     shutil.copytree(source, tmp)
-    _swap_in(tmp, target)
+    swap_in_dir(tmp, target)
     return True
 
 
@@ -142,5 +130,5 @@ def write_bundle(
     _drop_source_paths(tmp)
     if dtype != "float32":
         cast_safetensors(tmp, dtype)
-    _swap_in(tmp, output_dir)
+    swap_in_dir(tmp, output_dir)
     return output_dir

@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from lerobot_vital.scripts._cli import run_cli
-from lerobot_vital.world_model.cache import write_json_atomic
+from lerobot_vital.world_model.cache import swap_in_dir, write_json_atomic
 
 logger = logging.getLogger(__name__)
 
@@ -243,12 +243,7 @@ def run(cfg: TrainLatentVerifierConfig) -> dict:
     tmp = out / "verifier.tmp"
     shutil.rmtree(tmp, ignore_errors=True)
     model.save_pretrained(tmp)
-    old = out / "verifier.old"
-    shutil.rmtree(old, ignore_errors=True)
-    if (out / "verifier").exists():
-        (out / "verifier").rename(old)
-    tmp.rename(out / "verifier")
-    shutil.rmtree(old, ignore_errors=True)
+    swap_in_dir(tmp, out / "verifier")
     write_json_atomic(out / "train_info.json", info)
     if cfg.repo_id:
         model.push_to_hub(cfg.repo_id)

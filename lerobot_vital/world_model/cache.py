@@ -15,6 +15,7 @@ import hashlib
 import json
 import logging
 import os
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -60,6 +61,21 @@ def write_json_atomic(path: Path, meta: dict) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(meta, indent=2))
     os.replace(tmp, path)
+
+
+def swap_in_dir(tmp: Path, target: Path) -> None:
+    """Put the complete directory ``tmp`` at ``target``, the old ``target`` (if any) kept until then:
+    an interrupted call leaves one of the two whole."""
+    if target.exists():
+        old = target.with_name(target.name + ".old")
+        if old.exists():
+            shutil.rmtree(old)
+        os.replace(target, old)
+        os.replace(tmp, target)
+        shutil.rmtree(old)
+    else:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(tmp, target)
 
 
 def check_dataset_keys(features: dict, keys: list[str], source: str) -> None:
