@@ -190,9 +190,8 @@ def run(cfg: TrainLatentVerifierConfig) -> dict:
         text_dim=encoder.dim,
         world_model=str(Path(cfg.policy_path) / "world_model"),
     )
-    torch.manual_seed(
-        cfg.seed
-    )  # the head's initial weights: the same whether the latents were imagined now or kept
+    # the head's initial weights: the same whether the latents were imagined now or kept
+    torch.manual_seed(cfg.seed)
     model = LatentProgressVerifier(config, text_encoder=encoder)
     losses = train_latent_progress(
         model,
