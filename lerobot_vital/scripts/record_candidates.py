@@ -146,12 +146,11 @@ def write_episode_log(output_dir: str | Path) -> list[dict]:
     if log.is_file():
         for line in log.read_text().splitlines():
             if line.strip():
-                logged[json.loads(line)["seed"]] = json.loads(line)
+                outcome = json.loads(line)
+                logged[outcome["seed"]] = outcome
+    files = {int(f.stem.split("_", 1)[1]): f for f in out.glob("seed_*[0-9].npz")}
     outcomes = []
-    for file in sorted(out.glob("seed_*.npz")):
-        if file.name.endswith(".tmp.npz"):
-            continue
-        seed = int(file.stem.split("_", 1)[1])
+    for seed, file in sorted(files.items()):
         sidecar = outcome_file(out, seed)
         if sidecar.is_file():
             outcomes.append(json.loads(sidecar.read_text()))

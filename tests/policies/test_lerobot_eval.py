@@ -422,6 +422,21 @@ def test_record_candidates_writes_one_file_per_episode_and_resumes(components, t
         RecordCandidatesConfig(policy_path=str(bundle), output_dir=str(out), scorer="imagined")
 
 
+def test_episode_log_is_in_numeric_seed_order(tmp_path):
+    from lerobot_vital.scripts.record_candidates import episode_file, outcome_file, write_episode_log
+
+    for seed in (10, 9, 100):
+        episode_file(tmp_path, seed).write_bytes(b"")
+        outcome_file(tmp_path, seed).write_text(json.dumps({"seed": seed}))
+    (tmp_path / "seed_11.tmp.npz").write_bytes(b"")  # a file being written is not an episode yet
+    assert [o["seed"] for o in write_episode_log(tmp_path)] == [9, 10, 100]
+    assert [json.loads(line)["seed"] for line in (tmp_path / "episodes.jsonl").read_text().splitlines()] == [
+        9,
+        10,
+        100,
+    ]
+
+
 def test_train_latent_verifier_on_candidate_sets_and_steer_with_it(components, tmp_path, monkeypatch):
     """The latent verifier trains on recorded candidate sets imagined as the bundle imagines them, keeps each
     file's imagination so a second run imagines nothing, and steers the bundle's policy."""
