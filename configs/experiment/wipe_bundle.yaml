@@ -2,17 +2,16 @@
 # 50 demonstrations, the world model and verifiers on the demonstrations alone (no policy rollouts),
 # schedules sized for a 2-core CPU. Regenerate them with
 #   lerobot-vital-experiment --config_path=configs/experiment/wipe_bundle.yaml
-# and evaluate the trained models (not the bundle) with --stages='[eval,report]'. The README's latent
-# progress verifier for the bundle (candidate sets of seeds 300010-300019 for validation and 300020-300049
-# for training, recorded with the bundle, then the head):
-#   lerobot-vital-experiment --config_path=configs/experiment/wipe_bundle.yaml --stages='[candidates,latent_verifier]'
-# and ViTaL with it: --stages='[eval,report]' --use_bundle=true --eval_verifier=latent --eval_name=eval_latent
-# A second round on the states ViTaL reaches with that head (10 steered episodes, seeds 300050-300059,
-# every candidate executed and labelled, then a second head on the training and steered sets):
-#   ... --stages='[candidates,latent_verifier]' --steered_candidate_episodes=10
+# and evaluate the trained models (not the bundle) with --stages='[eval,report]'.
+# The bundle's visual verifier is the latent progress head of the last three stages: candidate sets
+# recorded with the bundle as first written (seeds 300010-300019 for validation, 300020-300049 for
+# training), a first head on them, 10 episodes steered by ViTaL with that head (seeds 300050-300059,
+# every candidate executed and labelled), a second head on the training and steered sets, which
+# bundle_latent puts in place of the frame verifier the bundle stage wrote. Re-recording the candidate
+# sets needs the bundle as the bundle stage wrote it (its frame verifier breaks the recorder's ties).
 root: outputs/vital_sim_wipe
 tasks: [wipe]
-stages: [demos, base, world_model, ablations, verifiers, eval_models, bundle]
+stages: [demos, base, world_model, ablations, verifiers, eval_models, bundle, candidates, latent_verifier, bundle_latent]
 methods: [base, visual_lookahead_16, tactile_guidance, naive_fusion, vital]
 image_size: 64
 num_demos: 50
@@ -30,6 +29,7 @@ verifier_args: [--num_val_episodes=10]
 trials_per_goal: 10
 eval_jobs: 2
 num_candidates: 10
+steered_candidate_episodes: 10
 num_threads: 1
 bundle_dir: checkpoints/vital_sim
 results_dir: benchmarks/results/wipe
