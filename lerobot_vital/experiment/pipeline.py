@@ -15,8 +15,8 @@ plus rollouts to ``world_model/`` and ``verifiers/``. Stages, in order:
 ``eval_models``  world-model metrics and verifier preference accuracy           lerobot-vital-eval-*
 ``bundle``       base + world model + verifiers + plan in one policy directory  VitalSteeredPolicy.save_pretrained
 ``candidates``   each steering step's candidates executed, labelled, kept       lerobot-vital-record-candidates
-``latent_verifier`` progress head on the bundle's imagined latents (a second   lerobot-vital-train-latent-verifier
-                 round on ViTaL's own states: ``steered_candidate_episodes``)
+``latent_verifier`` progress head on the bundle's imagined latents (rounds on  lerobot-vital-train-latent-verifier
+                 ViTaL's own states: ``steered_candidate_episodes``, ``latent_rounds``)
 ``bundle_latent`` that head made the bundle's visual verifier                    copied into ``<bundle>/visual_verifier``
 ``eval``         every steering method, 10 trials per goal, fixed seeds          lerobot-eval
 ``report``       tables, plots and JSON in ``benchmarks/results``              lerobot_vital.experiment.report
@@ -116,11 +116,13 @@ class ExperimentConfig:
             training episodes after them (apart from the evaluations' 100000+ and the benchmarks' 200000+).
         candidate_workers: episodes recorded at once.
         latent_verifier_args: extra ``lerobot-vital-train-latent-verifier`` arguments.
-        steered_candidate_episodes: with more than 0, ``latent_verifier`` runs a second round: that many
-            episodes steered by ViTaL with the first head (``--scorer=steered --edit=true``, seeds after the
-            training seeds), every candidate executed and labelled, then a second head on the training
-            and the steered sets (``<task>/latent_verifier_2``), which ``bundle_latent`` ships and
+        steered_candidate_episodes: with more than 0, ``latent_verifier`` runs ``latent_rounds`` rounds:
+            round r > 1 records that many episodes steered by ViTaL with head r - 1 (``--scorer=steered
+            --edit=true``, seeds after the training seeds and the earlier rounds'), every candidate
+            executed and labelled, then trains head r on the training sets and every steered set so far
+            (``<task>/latent_verifier_<r>``); the last head is the one ``bundle_latent`` ships and
             ``eval_verifier=latent`` evaluates.
+        latent_rounds: rounds of the latent head when ``steered_candidate_episodes`` is above 0.
         eval_verifier: the visual verifier the steered methods are evaluated with: ``progress`` (the
             ``verifiers`` stage's, or the bundle's) or ``latent`` (the ``latent_verifier`` stage's).
     """
@@ -167,9 +169,12 @@ class ExperimentConfig:
     candidate_workers: int = 2
     latent_verifier_args: list[str] = field(default_factory=list)
     steered_candidate_episodes: int = 0
+    latent_rounds: int = 2
     eval_verifier: str = "progress"
 
     def __post_init__(self) -> None:
+        if self.latent_rounds < 1:
+            raise ValueError(f"latent_rounds must be at least 1, got {self.latent_rounds}")
         if self.eval_verifier not in ("progress", "latent"):
             raise ValueError(f"eval_verifier must be 'progress' or 'latent', got {self.eval_verifier!r}")
         for t in self.tasks:
@@ -465,15 +470,23 @@ class TaskRun:
         logger.info("[%s] bundle written to %s", self.task, out)
 
     def candidate_dir(self, split: str) -> Path:
-        """Candidate sets recorded with the bundle (``train`` or ``val``)."""
+        """Candidate sets recorded with the bundle (``train``, ``val`` or a :meth:`steered_split`)."""
         return self.dir / "candidates" / split
 
+    def latent_rounds(self) -> int:
+        return self.cfg.latent_rounds if self.cfg.steered_candidate_episodes > 0 else 1
+
     def latent_verifier(self, round: int | None = None) -> Path:
-        """The latent progress head of ``round`` (1, or 2 on the steered sets); None: the last round's,
-        the one ``bundle_latent`` ships and ``eval_verifier=latent`` evaluates."""
-        last = 2 if self.cfg.steered_candidate_episodes > 0 else 1
-        round = last if round is None else round
+        """The latent progress head of ``round`` (1, or r > 1 with the sets steered by the heads before
+        it); None: the last round's, the one ``bundle_latent`` ships and ``eval_verifier=latent``
+        evaluates."""
+        round = self.latent_rounds() if round is None else round
         return self.dir / ("latent_verifier" if round == 1 else f"latent_verifier_{round}") / "verifier"
+
+    @staticmethod
+    def steered_split(head: int) -> str:
+        """The candidate sets of the episodes ViTaL steered with latent head ``head``."""
+        return "steered" if head == 1 else f"steered_{head}"
 
     def record_candidates(self, split: str, seed: int, episodes: int, *extra: str) -> None:
         """Candidate sets of ``episodes`` episodes from ``seed`` into :meth:`candidate_dir` (``split``),
@@ -504,19 +517,23 @@ class TaskRun:
 
     def stage_latent_verifier(self) -> None:
         cfg = self.cfg
-        self.train_latent_verifier(1, [self.candidate_dir("train")])
-        if cfg.steered_candidate_episodes <= 0:
-            return
-        # the second round: the states ViTaL reaches steering with the first head, executed and labelled
-        self.record_candidates(
-            "steered",
-            cfg.candidate_seed + cfg.candidate_val_episodes + cfg.candidate_episodes,
-            cfg.steered_candidate_episodes,
-            "--scorer=steered",
-            "--edit=true",
-            f"--visual_verifier={self.latent_verifier(1)}",
-        )
-        self.train_latent_verifier(2, [self.candidate_dir("train"), self.candidate_dir("steered")])
+        sets = [self.candidate_dir("train")]
+        self.train_latent_verifier(1, list(sets))
+        seed = cfg.candidate_seed + cfg.candidate_val_episodes + cfg.candidate_episodes
+        for round in range(2, self.latent_rounds() + 1):
+            # the states ViTaL reaches steering with the last head, executed and labelled
+            split = self.steered_split(round - 1)
+            self.record_candidates(
+                split,
+                seed,
+                cfg.steered_candidate_episodes,
+                "--scorer=steered",
+                "--edit=true",
+                f"--visual_verifier={self.latent_verifier(round - 1)}",
+            )
+            sets.append(self.candidate_dir(split))
+            seed += cfg.steered_candidate_episodes
+            self.train_latent_verifier(round, list(sets))
 
     def train_latent_verifier(self, round: int, candidates: list[Path]) -> None:
         out = self.latent_verifier(round)

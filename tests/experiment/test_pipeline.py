@@ -331,3 +331,34 @@ def test_latent_verifier_second_round_on_the_states_vital_reaches_with_the_first
     tr.stage_latent_verifier()
     assert calls == []
     assert f"--policy.visual_verifier_path={second}" in tr.eval_command("vital", "orange", tmp_path / "out")
+
+
+def test_latent_verifier_third_round_steers_with_the_second_head_on_the_next_seeds(tmp_path, monkeypatch):
+    tr = _latent_run(tmp_path, steered_candidate_episodes=4, latent_rounds=3)
+    calls = []
+    monkeypatch.setattr(tr, "run", lambda cmd, log: calls.append((cmd, log)))
+    tr.stage_latent_verifier()
+    assert [log for _, log in calls] == [
+        "latent_verifier.log",
+        "candidates_steered.log",
+        "latent_verifier_2.log",
+        "candidates_steered_2.log",
+        "latent_verifier_3.log",
+    ]
+    (record2, _), (record3, _), (cmd3, _) = calls[1], calls[3], calls[4]
+    assert "--seed=300015" in record2 and "--seed=300019" in record3  # each round on seeds of its own
+    assert f"--output_dir={tr.candidate_dir('steered_2')}" in record3
+    assert f"--visual_verifier={tr.latent_verifier(2)}" in record3
+    steered = f"{tr.candidate_dir('steered')},{tr.candidate_dir('steered_2')}"
+    assert f"--candidates=[{tr.candidate_dir('train')},{steered}]" in cmd3
+    assert f"--output_dir={tr.latent_verifier(3).parent}" in cmd3
+    assert tr.latent_verifier() == tr.latent_verifier(3)
+    tr.latent_verifier(3).mkdir(parents=True)
+    (tr.latent_verifier(3) / "config.json").write_text('{"type": "latent_progress"}')
+    assert f"--policy.visual_verifier_path={tr.latent_verifier(3)}" in tr.eval_command(
+        "vital", "orange", tmp_path
+    )
+    # without steered episodes there is one round, whatever latent_rounds says
+    assert _latent_run(tmp_path, latent_rounds=3).latent_verifier() == tr.latent_verifier(1)
+    with pytest.raises(ValueError, match="latent_rounds"):
+        ExperimentConfig(latent_rounds=0)
