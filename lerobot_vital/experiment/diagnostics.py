@@ -222,17 +222,17 @@ def real_latents(world_model, observations: list[dict], instruction: str) -> dic
     """The world model's latents of the last of ``observations`` (env observations, oldest first), batch
     of one; a tactile window is taken from the last frames (the oldest repeated when there are too few)."""
     from lerobot_vital.scripts.record_sim import observation_batch
-    from lerobot_vital.verifiers.data import _to_device, tactile_window_size
+    from lerobot_vital.verifiers.data import tactile_window_size, to_device
 
-    batch = observation_batch(observations[-1], instruction)
-    raw = {k: batch[k] for k in (*world_model.camera_keys, STATE_KEY)}
     key = world_model.tactile_key
+    window = 1 if key is None else tactile_window_size(world_model)
+    batches = [observation_batch(o, instruction) for o in observations[-window:]]
+    raw = {k: batches[-1][k] for k in (*world_model.camera_keys, STATE_KEY)}
     if key is not None:
-        window = tactile_window_size(world_model)
-        frames = [observation_batch(o, instruction)[key] for o in observations[-window:]]
+        frames = [b[key] for b in batches]
         frames = [frames[0]] * (window - len(frames)) + frames
         raw[key] = frames[-1] if window == 1 else torch.stack(frames, dim=1)
-    return world_model.encode(_to_device(raw, world_model))
+    return world_model.encode(to_device(raw, world_model))
 
 
 #: how an oracle picks the anchor among a steering step's candidates (:class:`OracleSteerer`)

@@ -214,7 +214,7 @@ def encode_episode(
     for s in range(0, len(times), batch_size):
         t = times[s : s + batch_size]
         lat = world_model.encode(
-            _to_device(observation_at(episode, t, keys, world_model.tactile_key, window), world_model)
+            to_device(observation_at(episode, t, keys, world_model.tactile_key, window), world_model)
         )
         chunks.append({k: v.detach().float().cpu() for k, v in lat.items()})
     return {k: torch.cat([c[k] for c in chunks]) for k in chunks[0]}
@@ -257,10 +257,10 @@ def predict_episode(
     for s in range(0, len(starts), batch_size):
         t = starts[s : s + batch_size]
         if encoded is None:
-            obs = _to_device(observation_at(episode, t, keys, world_model.tactile_key, window), world_model)
+            obs = to_device(observation_at(episode, t, keys, world_model.tactile_key, window), world_model)
             latent = world_model.encode(obs)
         else:  # starts are every stride-th frame from 0, as the encoded times are
-            latent = _to_device({k: v[s : s + len(t)] for k, v in encoded.items()}, world_model)
+            latent = to_device({k: v[s : s + len(t)] for k, v in encoded.items()}, world_model)
         actions = episode.action[t[:, None] + torch.arange(f)[None]]  # (B, F, A)
         pred = world_model.step(latent, actions.to(_device(world_model)))
         lat_chunks.append({k: v.detach().float().cpu() for k, v in pred.items()})
@@ -291,6 +291,7 @@ def _device(module: Any) -> torch.device:
         return torch.device("cpu")
 
 
-def _to_device(obs: dict[str, Tensor], module: Any) -> dict[str, Tensor]:
+def to_device(obs: dict[str, Tensor], module: Any) -> dict[str, Tensor]:
+    """``obs``'s tensors on the device of ``module``'s parameters (CPU for a module without any)."""
     dev = _device(module)
     return {k: v.to(dev) for k, v in obs.items()}
