@@ -31,6 +31,56 @@ def read_jsonl(path: Path) -> list[dict]:
     )
 
 
+#: per-episode outcomes compared episode by episode (:func:`paired_differences`), in percent
+PAIRED_KEYS = ("is_success", "visual_success", "contact_success", "progress", "erased")
+
+
+def eval_episodes(eval_dir: str | Path, method: str) -> dict[tuple[str, int], dict]:
+    """The episodes of ``method`` in one evaluation folder (``<root>/<task>/<eval_name>``: one
+    ``<method>/<goal>.episodes.jsonl`` per goal), keyed by (goal, seed)."""
+    files = sorted((Path(eval_dir) / method).glob("*.episodes.jsonl"))
+    if not files:
+        raise FileNotFoundError(
+            f"{Path(eval_dir) / method}: no <goal>.episodes.jsonl (not an evaluation of {method!r})"
+        )
+    episodes = {}
+    for file in files:
+        for e in read_jsonl(file):
+            key = (str(e.get("goal", file.name.split(".", 1)[0])), int(e["seed"]))
+            if key in episodes:
+                raise ValueError(
+                    f"{file}: goal {key[0]!r} seed {key[1]} appears twice in {Path(eval_dir) / method}"
+                )
+            episodes[key] = e
+    return episodes
+
+
+def paired_differences(base: dict[tuple, dict], new: dict[tuple, dict], keys=PAIRED_KEYS) -> dict:
+    """Mean of each outcome in ``base`` and ``new`` (episodes keyed alike, e.g. by :func:`eval_episodes`)
+    and the mean paired difference ``new - base`` with its standard error, in percent; only keys that
+    every episode has. Both must hold the same episodes (the same goals and seeds)."""
+    if sorted(base) != sorted(new):
+        only = sorted(set(base) ^ set(new))
+        raise ValueError(f"the two evaluations hold different episodes (goal, seed), e.g. {only[:4]}")
+    if len(base) < 2:
+        raise ValueError(f"paired differences need at least 2 episodes, got {len(base)}")
+    pairs = sorted(base)
+    out: dict = {"n": len(pairs)}
+    for key in keys:
+        if not all(key in base[p] and key in new[p] for p in pairs):
+            continue
+        a = [100.0 * float(base[p][key]) for p in pairs]
+        b = [100.0 * float(new[p][key]) for p in pairs]
+        d = [y - x for x, y in zip(a, b, strict=True)]
+        out[key] = {
+            "base": statistics.fmean(a),
+            "new": statistics.fmean(b),
+            "diff": statistics.fmean(d),
+            "diff_se": statistics.stdev(d) / math.sqrt(len(d)),
+        }
+    return out
+
+
 def method_success(tr: TaskRun, method: str) -> dict | None:
     """Overall / visual / contact success over both goals of a task, or None if not evaluated."""
     if not evaluated(tr, method):

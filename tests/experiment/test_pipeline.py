@@ -8,9 +8,11 @@ from lerobot_vital.experiment.base_policy import lerobot_train_policy_args, make
 from lerobot_vital.experiment.pipeline import METHODS, ExperimentConfig, TaskRun
 from lerobot_vital.experiment.report import (
     binomial_se,
+    eval_episodes,
     method_edit_shift,
     method_runtime,
     method_success,
+    paired_differences,
     write_report,
 )
 
@@ -362,3 +364,32 @@ def test_latent_verifier_third_round_steers_with_the_second_head_on_the_next_see
     assert _latent_run(tmp_path, latent_rounds=3).latent_verifier() == tr.latent_verifier(1)
     with pytest.raises(ValueError, match="latent_rounds"):
         ExperimentConfig(latent_rounds=0)
+
+
+def _eval(folder, outcomes):
+    """An evaluation folder of ``vital``: outcomes[(goal, seed)] = (success, erased)."""
+    (folder / "vital").mkdir(parents=True)
+    for goal in ("orange", "black"):
+        lines = [
+            json.dumps({"goal": goal, "seed": seed, "is_success": ok, "erased": erased})
+            for (g, seed), (ok, erased) in outcomes.items()
+            if g == goal
+        ]
+        (folder / "vital" / f"{goal}.episodes.jsonl").write_text("\n".join(lines) + "\n")
+    return folder
+
+
+def test_paired_differences_of_two_evaluations_pair_episodes_by_goal_and_seed(tmp_path):
+    base = _eval(tmp_path / "a", {("orange", 1): (0, 0.2), ("orange", 2): (0, 0.4), ("black", 1): (1, 1.0)})
+    new = _eval(tmp_path / "b", {("black", 1): (1, 1.0), ("orange", 2): (1, 1.0), ("orange", 1): (0, 0.5)})
+    d = paired_differences(eval_episodes(base, "vital"), eval_episodes(new, "vital"))
+    assert d["n"] == 3 and "progress" not in d  # only what every episode has
+    # erased: differences +30, +60, 0 (paired by goal and seed, not by line)
+    assert d["erased"]["base"] == pytest.approx(160 / 3) and d["erased"]["new"] == pytest.approx(250 / 3)
+    assert d["erased"]["diff"] == pytest.approx(30.0) and d["erased"]["diff_se"] == pytest.approx(30 / 3**0.5)
+    assert d["is_success"]["diff"] == pytest.approx(100 / 3)
+    other = _eval(tmp_path / "c", {("orange", 1): (0, 0.2), ("orange", 3): (0, 0.4), ("black", 1): (1, 1.0)})
+    with pytest.raises(ValueError, match="different episodes"):
+        paired_differences(eval_episodes(base, "vital"), eval_episodes(other, "vital"))
+    with pytest.raises(FileNotFoundError, match="base"):
+        eval_episodes(base, "base")
