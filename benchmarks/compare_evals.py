@@ -15,11 +15,11 @@ in the last row. Prints, per outcome, both means and the mean paired difference 
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 
 def main() -> None:
+    from lerobot_vital.experiment.diagnostics import print_markdown_table, write_json
     from lerobot_vital.experiment.report import PAIRED_KEYS, eval_episodes, paired_differences
 
     parser = argparse.ArgumentParser(
@@ -43,19 +43,21 @@ def main() -> None:
         rows.append({"base": "all", "new": "all", **paired_differences(pooled_base, pooled_new)})
 
     keys = [k for k in PAIRED_KEYS if all(k in r for r in rows)]
-    print("| new (vs base) | n | " + " | ".join(f"{k}: base / new / diff ± s.e." for k in keys) + " |")
-    print("|---|---|" + "---|" * len(keys))
-    for r in rows:
-        cells = [
-            f"{r[k]['base']:.1f} / {r[k]['new']:.1f} / {r[k]['diff']:+.1f} ± {r[k]['diff_se']:.1f}"
-            for k in keys
+    header = ["new (vs base)", "n", *(f"{k}: base / new / diff ± s.e." for k in keys)]
+    cells = [
+        [
+            Path(r["new"]).name,
+            r["n"],
+            *(
+                f"{r[k]['base']:.1f} / {r[k]['new']:.1f} / {r[k]['diff']:+.1f} ± {r[k]['diff_se']:.1f}"
+                for k in keys
+            ),
         ]
-        print(f"| {Path(r['new']).name} | {r['n']} | " + " | ".join(cells) + " |")
+        for r in rows
+    ]
+    print_markdown_table(header, cells)
     if args.output:
-        out = Path(args.output)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps({"method": args.method, "rows": rows}, indent=2) + "\n")
-        print(f"wrote {out}")
+        write_json(args.output, {"method": args.method, "rows": rows})
 
 
 if __name__ == "__main__":
