@@ -237,6 +237,8 @@ def real_latents(world_model, observations: list[dict], instruction: str) -> dic
 
 #: how an oracle picks the anchor among a steering step's candidates (:class:`OracleSteerer`)
 ORACLE_SCORERS = ("imagined", "steered", "verifier", "progress")
+#: the scorers that execute every candidate for its real outcome (what candidate sets are recorded with)
+EXECUTING_SCORERS = tuple(s for s in ORACLE_SCORERS if s != "imagined")
 
 
 class RecordingEnv:

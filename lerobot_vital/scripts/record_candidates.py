@@ -79,9 +79,11 @@ class RecordCandidatesConfig:
     def __post_init__(self) -> None:
         if not self.output_dir:
             raise ValueError("output_dir: give the directory for the candidate sets (--output_dir=...)")
-        if self.scorer not in ("progress", "verifier", "steered"):
+        from lerobot_vital.experiment.diagnostics import EXECUTING_SCORERS
+
+        if self.scorer not in EXECUTING_SCORERS:
             raise ValueError(
-                f"scorer={self.scorer!r}: expected 'progress', 'verifier' or 'steered' (all execute the "
+                f"scorer={self.scorer!r}: expected one of {EXECUTING_SCORERS} (the scorers that execute the "
                 "candidates)"
             )
         if self.num_episodes < 1 or self.workers < 1:

@@ -189,6 +189,7 @@ def run(cfg: TrainLatentVerifierConfig) -> dict:
         text_encoder_path=cfg.text_encoder_path,
         text_dim=encoder.dim,
         world_model=str(Path(cfg.policy_path) / "world_model"),
+        world_model_fingerprint=wm.fingerprint(),
     )
     # the head's initial weights: the same whether the latents were imagined now or kept
     torch.manual_seed(cfg.seed)

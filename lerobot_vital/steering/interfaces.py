@@ -15,6 +15,7 @@ Steering only ever talks to these three abstract classes; the concrete models (`
 from __future__ import annotations
 
 import abc
+import hashlib
 from collections.abc import Sequence
 
 import torch
@@ -62,6 +63,19 @@ class LatentWorldModel(nn.Module, abc.ABC):
             latents = self.step(latents, actions[:, j * self.block_size : (j + 1) * self.block_size])
             out.append(latents)
         return out
+
+    def fingerprint(self) -> str:
+        """A digest of the weights (every state-dict entry, floating tensors rounded to float16): the same
+        for a model and its float16-stored copy, different for other weights. A latent verifier records the
+        world model whose latents it learnt on by it."""
+        digest = hashlib.sha256()
+        for name, tensor in sorted(self.state_dict().items()):
+            tensor = tensor.detach().cpu()
+            if tensor.is_floating_point():
+                tensor = tensor.to(torch.float16)
+            digest.update(f"{name}:{tuple(tensor.shape)}:{tensor.dtype}".encode())
+            digest.update(tensor.contiguous().numpy().tobytes())
+        return digest.hexdigest()[:16]
 
 
 def image_keys_of(world_model: LatentWorldModel) -> list[str]:

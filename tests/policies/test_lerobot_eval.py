@@ -447,6 +447,7 @@ def test_train_latent_verifier_on_candidate_sets_and_steer_with_it(components, t
     from lerobot_vital.scripts.train_latent_verifier import TrainLatentVerifierConfig, run
     from lerobot_vital.verifiers import LatentProgressVerifier, load_visual_verifier
     from lerobot_vital.verifiers.candidates import CandidateSets
+    from lerobot_vital.world_model import load_world_model
 
     bundle = write_bundle(tmp_path / "bundle", num_candidates=3, **_parts(components))
     sets = tmp_path / "candidates"
@@ -492,6 +493,29 @@ def test_train_latent_verifier_on_candidate_sets_and_steer_with_it(components, t
         str(bundle), "vital", visual_verifier_path=str(tmp_path / "latent" / "verifier")
     )
     assert policy.steerer.visual_verifier.num_chunks == 2
+    # the head knows the world model it learnt on: the bundle's float16 copy of it is that model, other
+    # weights are refused with the field named
+    assert verifier.config.world_model_fingerprint == policy.world_model.fingerprint()
+    same, _, _ = load_steered(
+        str(bundle),
+        "vital",
+        visual_verifier_path=str(tmp_path / "latent" / "verifier"),
+        world_model_path=str(components[0] / "wm"),
+    )
+    assert same.world_model.fingerprint() == policy.world_model.fingerprint()
+    other = load_world_model(components[0] / "wm")
+    with torch.no_grad():
+        next(other.dynamics.parameters()).add_(0.01)
+    other.save_pretrained(tmp_path / "other_wm")
+    with pytest.raises(
+        ValueError, match="visual_verifier_path: the latent verifier learnt on .*another world"
+    ):
+        load_steered(
+            str(bundle),
+            "vital",
+            visual_verifier_path=str(tmp_path / "latent" / "verifier"),
+            world_model_path=str(tmp_path / "other_wm"),
+        )
     # ViTaL with it records the candidate sets of the states it visits itself, each candidate's real
     # outcome scored by the head on the world model's encoding of its real observations
     steered = record_candidates(

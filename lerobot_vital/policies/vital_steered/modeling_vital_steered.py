@@ -209,6 +209,16 @@ class VitalSteeredPolicy(PreTrainedPolicy):
                     f"policy.visual_verifier_path: the latent verifier reads {unknown}, which the world "
                     f"model does not predict (its latents: {latent_keys})"
                 )
+            trained_on = getattr(
+                getattr(self.visual_verifier, "config", None), "world_model_fingerprint", None
+            )
+            if trained_on and trained_on != (have := wm.fingerprint()):
+                raise ValueError(
+                    f"policy.visual_verifier_path: the latent verifier learnt on the latents of another world "
+                    f"model (fingerprint {trained_on}, policy.world_model_path has {have}); its "
+                    "scores mean nothing on these latents: train one on this world model "
+                    "(lerobot-vital-train-latent-verifier --policy_path=<a policy with it>)"
+                )
             chunks = cfg.lookahead_horizon // wm.block_size
             if self.visual_verifier.num_chunks > chunks:
                 raise ValueError(
