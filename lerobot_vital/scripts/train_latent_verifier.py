@@ -39,6 +39,8 @@ class TrainLatentVerifierConfig:
     """Args:
     policy_path: the ``vital_steered`` policy the verifier is for: its world model and base policy imagine
         the candidates, with its ``lookahead_horizon`` and ``lookahead_noise``.
+    lookahead_noise: replace the policy's ``lookahead_noise`` (``independent`` or ``shared``) in the
+        imagination; the head records it, steer with the same (``--policy.lookahead_noise``).
     task: the benchmark task of the sets (wiping splits the reported ranking at its stage progress 0.3).
     candidates: candidate-set files or directories to train on (seeds apart from the evaluations').
     val_candidates: held-out candidate sets to report the ranking on (optional).
@@ -60,6 +62,7 @@ class TrainLatentVerifierConfig:
     """
 
     policy_path: str = "checkpoints/vital_sim/wipe"
+    lookahead_noise: str | None = None
     task: str = "wipe"
     candidates: list[str] = field(default_factory=list)
     val_candidates: list[str] = field(default_factory=list)
@@ -87,6 +90,10 @@ class TrainLatentVerifierConfig:
             raise ValueError("--output_dir is required")
         if self.draws < 1:
             raise ValueError(f"--draws must be >= 1, got {self.draws}")
+        from lerobot_vital.steering.steerer import LOOKAHEAD_NOISE
+
+        if self.lookahead_noise is not None and self.lookahead_noise not in LOOKAHEAD_NOISE:
+            raise ValueError(f"--lookahead_noise={self.lookahead_noise!r}: expected one of {LOOKAHEAD_NOISE}")
         if self.steps < 1 or self.batch_sets < 1:
             raise ValueError(f"--steps and --batch_sets must be >= 1, got {self.steps}, {self.batch_sets}")
 
@@ -108,6 +115,8 @@ def imagined_latents(
         sets = CandidateSets.load(file)
         for draw in range(draws):
             tag = f"{file.resolve()}|{Path(policy_path).resolve()}|{seed}|{draw}"
+            if policy.steerer.lookahead_noise != "independent":  # the names of earlier caches stand
+                tag += f"|{policy.steerer.lookahead_noise}"
             stored = cache / f"{file.stem}.{zlib.crc32(tag.encode()):08x}.npz"
             if not stored.is_file():
                 generator = torch.Generator().manual_seed(seed + 7919 * draw + zlib.crc32(file.stem.encode()))
@@ -163,7 +172,8 @@ def run(cfg: TrainLatentVerifierConfig) -> dict:
     torch.set_num_threads(cfg.torch_threads)
     out = Path(cfg.output_dir)
     out.mkdir(parents=True, exist_ok=True)
-    policy, _, _ = load_steered(cfg.policy_path, "visual_lookahead", lookahead_draws=1)
+    noise = {"lookahead_noise": cfg.lookahead_noise} if cfg.lookahead_noise else {}
+    policy, _, _ = load_steered(cfg.policy_path, "visual_lookahead", lookahead_draws=1, **noise)
     wm = policy.world_model
     known = image_keys_of(wm)
     token_keys = list(cfg.latent_keys) or known
@@ -190,6 +200,7 @@ def run(cfg: TrainLatentVerifierConfig) -> dict:
         text_dim=encoder.dim,
         world_model=str(Path(cfg.policy_path) / "world_model"),
         world_model_fingerprint=wm.fingerprint(),
+        lookahead_noise=policy.steerer.lookahead_noise,
     )
     # the head's initial weights: the same whether the latents were imagined now or kept
     torch.manual_seed(cfg.seed)

@@ -51,6 +51,8 @@ class LatentProgressConfig(VerifierConfig):
             record.
         world_model_fingerprint: that world model's :meth:`~lerobot_vital.steering.interfaces.LatentWorldModel.fingerprint`;
             a steered policy refuses to pair the head with another world model (None: not checked).
+        lookahead_noise: the steering's ``lookahead_noise`` in the imagination it learnt on (None: not
+            recorded); a steered policy with the other one warns.
         save_frozen: also write the frozen text encoder into model.safetensors.
     """
 
@@ -66,6 +68,7 @@ class LatentProgressConfig(VerifierConfig):
     text_dim: int = 384
     world_model: str | None = None
     world_model_fingerprint: str | None = None
+    lookahead_noise: str | None = None
     save_frozen: bool = False
 
     def __post_init__(self) -> None:

@@ -1,6 +1,9 @@
 """End to end: ``lerobot-eval --policy.type=vital_steered`` on the simulated benchmark, and ``--policy.path``."""
 
+import dataclasses
 import json
+import logging
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -437,7 +440,7 @@ def test_episode_log_is_in_numeric_seed_order(tmp_path):
     ]
 
 
-def test_train_latent_verifier_on_candidate_sets_and_steer_with_it(components, tmp_path, monkeypatch):
+def test_train_latent_verifier_on_candidate_sets_and_steer_with_it(components, tmp_path, monkeypatch, caplog):
     """The latent verifier trains on recorded candidate sets imagined as the bundle imagines them, keeps each
     file's imagination so a second run imagines nothing, and steers the bundle's policy."""
     from lerobot_vital.experiment import diagnostics
@@ -533,3 +536,26 @@ def test_train_latent_verifier_on_candidate_sets_and_steer_with_it(components, t
     assert steered[0]["candidate_sets"] == 2 and len(CandidateSets.load(tmp_path / "steered")) == 2
     with pytest.raises(ValueError, match="--candidates"):
         TrainLatentVerifierConfig(output_dir=str(tmp_path))
+    with pytest.raises(ValueError, match="--lookahead_noise"):
+        TrainLatentVerifierConfig(output_dir=str(tmp_path), candidates=[str(sets)], lookahead_noise="same")
+
+    # a head on the imagination with shared lookahead noise: imagined again (the independent draws kept
+    # beside it are not reused), it records the noise, and a policy imagining otherwise is warned
+    monkeypatch.undo()
+    shutil.copytree(tmp_path / "latent" / "imagined", tmp_path / "shared" / "imagined")
+    run(dataclasses.replace(cfg, output_dir=str(tmp_path / "shared"), lookahead_noise="shared", steps=1))
+    assert len(list((tmp_path / "shared" / "imagined").glob("*.npz"))) == 2 * len(cached)
+    assert load_visual_verifier(tmp_path / "shared" / "verifier").config.lookahead_noise == "shared"
+    assert verifier.config.lookahead_noise == "independent"
+    with caplog.at_level(logging.WARNING):
+        load_steered(str(bundle), "vital", visual_verifier_path=str(tmp_path / "shared" / "verifier"))
+    assert "learnt on lookahead_noise='shared'" in caplog.text
+    caplog.clear()
+    with caplog.at_level(logging.WARNING):
+        load_steered(
+            str(bundle),
+            "vital",
+            visual_verifier_path=str(tmp_path / "shared" / "verifier"),
+            lookahead_noise="shared",
+        )
+    assert "lookahead_noise" not in caplog.text

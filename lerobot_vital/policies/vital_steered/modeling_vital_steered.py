@@ -209,9 +209,16 @@ class VitalSteeredPolicy(PreTrainedPolicy):
                     f"policy.visual_verifier_path: the latent verifier reads {unknown}, which the world "
                     f"model does not predict (its latents: {latent_keys})"
                 )
-            trained_on = getattr(
-                getattr(self.visual_verifier, "config", None), "world_model_fingerprint", None
-            )
+            head = getattr(self.visual_verifier, "config", None)
+            noise = getattr(head, "lookahead_noise", None)
+            if noise and noise != cfg.lookahead_noise:
+                logger.warning(
+                    "policy.visual_verifier_path: the latent verifier learnt on lookahead_noise=%r; this policy "
+                    "imagines with policy.lookahead_noise=%r",
+                    noise,
+                    cfg.lookahead_noise,
+                )
+            trained_on = getattr(head, "world_model_fingerprint", None)
             if trained_on and trained_on != (have := wm.fingerprint()):
                 raise ValueError(
                     f"policy.visual_verifier_path: the latent verifier learnt on the latents of another world "
