@@ -546,6 +546,10 @@ class TaskRun:
             f"--candidates=[{','.join(str(c) for c in candidates)}]",
             f"--output_dir={out.parent}",
         ]
+        previous = self.latent_verifier(round - 1).parent if round > 1 else None
+        if previous is not None and (previous / "imagined").is_dir():
+            # the earlier round imagined most of these files already, with the same bundle and seeds
+            cmd.append(f"--imagined_from=[{previous}]")
         if self.cfg.candidate_val_episodes > 0:
             cmd.append(f"--val_candidates=[{self.candidate_dir('val')}]")
         if self.cfg.push_to_hub:

@@ -19,6 +19,7 @@ without imagining again what it already imagined.
 """
 
 import logging
+import os
 import shutil
 import zlib
 from dataclasses import asdict, dataclass, field
@@ -45,6 +46,9 @@ class TrainLatentVerifierConfig:
     candidates: candidate-set files or directories to train on (seeds apart from the evaluations').
     val_candidates: held-out candidate sets to report the ranking on (optional).
     output_dir: where ``verifier``, ``train_info.json`` and ``imagined/`` go.
+    imagined_from: earlier output directories whose ``imagined/`` latents this run starts from (linked in
+        where it has none of that name: a name is a file, policy, seed, draw and noise, so only the same
+        imagination is reused).
     draws: imaginations of each training set (each with its own draw of the policy's later chunks): a
         batch takes each set from one of them at random.
     latent_keys: the world model's token keys the head reads (empty: its cameras and tactile sensor).
@@ -67,6 +71,7 @@ class TrainLatentVerifierConfig:
     candidates: list[str] = field(default_factory=list)
     val_candidates: list[str] = field(default_factory=list)
     output_dir: str = ""
+    imagined_from: list[str] = field(default_factory=list)
     draws: int = 1
     latent_keys: list[str] = field(default_factory=list)
     use_state: bool = True
@@ -90,12 +95,33 @@ class TrainLatentVerifierConfig:
             raise ValueError("--output_dir is required")
         if self.draws < 1:
             raise ValueError(f"--draws must be >= 1, got {self.draws}")
+        for d in self.imagined_from:
+            if not (Path(d) / "imagined").is_dir():
+                raise FileNotFoundError(f"--imagined_from {d}: no imagined/ directory")
         from lerobot_vital.steering.steerer import LOOKAHEAD_NOISE
 
         if self.lookahead_noise is not None and self.lookahead_noise not in LOOKAHEAD_NOISE:
             raise ValueError(f"--lookahead_noise={self.lookahead_noise!r}: expected one of {LOOKAHEAD_NOISE}")
         if self.steps < 1 or self.batch_sets < 1:
             raise ValueError(f"--steps and --batch_sets must be >= 1, got {self.steps}, {self.batch_sets}")
+
+
+def reuse_imagined(sources: list[str], cache: Path) -> int:
+    """Link (or copy, across file systems) the imagined latents of earlier runs' ``imagined/`` into
+    ``cache`` where it has no file of that name; returns how many came in."""
+    cache.mkdir(parents=True, exist_ok=True)
+    count = 0
+    for source in sources:
+        for file in sorted((Path(source) / "imagined").glob("*.npz")):
+            target = cache / file.name
+            if target.exists() or file.name.endswith(".tmp.npz"):
+                continue
+            try:
+                os.link(file, target)
+            except OSError:
+                shutil.copy2(file, target)
+            count += 1
+    return count
 
 
 def imagined_latents(
@@ -172,6 +198,12 @@ def run(cfg: TrainLatentVerifierConfig) -> dict:
     torch.set_num_threads(cfg.torch_threads)
     out = Path(cfg.output_dir)
     out.mkdir(parents=True, exist_ok=True)
+    if cfg.imagined_from:
+        logger.info(
+            "%d imagined files from %s",
+            reuse_imagined(cfg.imagined_from, out / "imagined"),
+            cfg.imagined_from,
+        )
     noise = {"lookahead_noise": cfg.lookahead_noise} if cfg.lookahead_noise else {}
     policy, _, _ = load_steered(cfg.policy_path, "visual_lookahead", lookahead_draws=1, **noise)
     wm = policy.world_model

@@ -339,6 +339,7 @@ def test_latent_verifier_third_round_steers_with_the_second_head_on_the_next_see
     tr = _latent_run(tmp_path, steered_candidate_episodes=4, latent_rounds=3)
     calls = []
     monkeypatch.setattr(tr, "run", lambda cmd, log: calls.append((cmd, log)))
+    (tr.latent_verifier(2).parent / "imagined").mkdir(parents=True)  # what the second round imagined
     tr.stage_latent_verifier()
     assert [log for _, log in calls] == [
         "latent_verifier.log",
@@ -354,6 +355,9 @@ def test_latent_verifier_third_round_steers_with_the_second_head_on_the_next_see
     steered = f"{tr.candidate_dir('steered')},{tr.candidate_dir('steered_2')}"
     assert f"--candidates=[{tr.candidate_dir('train')},{steered}]" in cmd3
     assert f"--output_dir={tr.latent_verifier(3).parent}" in cmd3
+    # the third round starts from the second's imagined latents; the second found none of the first's
+    assert f"--imagined_from=[{tr.latent_verifier(2).parent}]" in cmd3
+    assert not any(a.startswith("--imagined_from") for a in calls[2][0])
     assert tr.latent_verifier() == tr.latent_verifier(3)
     tr.latent_verifier(3).mkdir(parents=True)
     (tr.latent_verifier(3) / "config.json").write_text('{"type": "latent_progress"}')

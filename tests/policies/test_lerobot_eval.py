@@ -3,7 +3,6 @@
 import dataclasses
 import json
 import logging
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -541,9 +540,18 @@ def test_train_latent_verifier_on_candidate_sets_and_steer_with_it(components, t
 
     # a head on the imagination with shared lookahead noise: imagined again (the independent draws kept
     # beside it are not reused), it records the noise, and a policy imagining otherwise is warned
+    # a run in another directory starts from those latents (a later round: nothing imagined again)
+    later = dataclasses.replace(
+        cfg, output_dir=str(tmp_path / "later"), imagined_from=[str(tmp_path / "latent")]
+    )
+    assert run(later)["sets"] == 4
+    with pytest.raises(FileNotFoundError, match="--imagined_from"):
+        dataclasses.replace(cfg, imagined_from=[str(tmp_path / "steered")])
     monkeypatch.undo()
-    shutil.copytree(tmp_path / "latent" / "imagined", tmp_path / "shared" / "imagined")
-    run(dataclasses.replace(cfg, output_dir=str(tmp_path / "shared"), lookahead_noise="shared", steps=1))
+    shared = dataclasses.replace(
+        later, output_dir=str(tmp_path / "shared"), lookahead_noise="shared", steps=1
+    )
+    run(shared)
     assert len(list((tmp_path / "shared" / "imagined").glob("*.npz"))) == 2 * len(cached)
     assert load_visual_verifier(tmp_path / "shared" / "verifier").config.lookahead_noise == "shared"
     assert verifier.config.lookahead_noise == "independent"
