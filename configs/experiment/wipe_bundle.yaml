@@ -5,10 +5,10 @@
 # and evaluate the trained models (not the bundle) with --stages='[eval,report]'.
 # The bundle's visual verifier is the latent progress head of the last three stages: candidate sets
 # recorded with the bundle as first written (seeds 300010-300019 for validation, 300020-300049 for
-# training), a first head on them, then two rounds of 10 episodes steered by ViTaL with the last head
-# (seeds 300050-300059 with the first, 300060-300069 with the second; every candidate executed and
-# labelled), each followed by a head on the training sets and every steered set so far; bundle_latent
-# puts the third head in place of the frame verifier the bundle stage wrote. Re-recording the candidate
+# training), a first head on them, then three rounds of 10 episodes steered by ViTaL with the last head
+# (seeds 300050-300059 with the first, 300060-300069 with the second, 300070-300079 with the third; every
+# candidate executed and labelled), each followed by a head on the training sets and every steered set so
+# far; bundle_latent puts the fourth head in place of the frame verifier the bundle stage wrote. Re-recording the candidate
 # sets needs the bundle as the bundle stage wrote it (its frame verifier breaks the recorder's ties).
 root: outputs/vital_sim_wipe
 tasks: [wipe]
@@ -31,7 +31,7 @@ trials_per_goal: 10
 eval_jobs: 2
 num_candidates: 10
 steered_candidate_episodes: 10
-latent_rounds: 3
+latent_rounds: 4
 num_threads: 1
 bundle_dir: checkpoints/vital_sim
 results_dir: benchmarks/results/wipe
