@@ -124,6 +124,16 @@ def reuse_imagined(sources: list[str], cache: Path) -> int:
     return count
 
 
+def recorded_path(path: str | Path) -> str:
+    """``path`` as a head records it: relative to the working directory when it lies under it (a
+    repository's checkpoint stays meaningful on another machine), else absolute; a Hub id as given."""
+    local = Path(path)
+    if not local.exists():
+        return str(path)
+    local = local.resolve()
+    return str(local.relative_to(Path.cwd())) if local.is_relative_to(Path.cwd()) else str(local)
+
+
 def imagined_latents(
     files: list[Path], policy, policy_path: str, cache: Path, draws: int, seed: int, keys: list[str]
 ) -> tuple[list[list[dict[str, np.ndarray]]], np.ndarray, list[str]]:
@@ -230,7 +240,7 @@ def run(cfg: TrainLatentVerifierConfig) -> dict:
         dropout=cfg.dropout,
         text_encoder_path=cfg.text_encoder_path,
         text_dim=encoder.dim,
-        world_model=str(Path(cfg.policy_path) / "world_model"),
+        world_model=recorded_path(Path(cfg.policy_path) / "world_model"),
         world_model_fingerprint=wm.fingerprint(),
         lookahead_noise=policy.steerer.lookahead_noise,
     )

@@ -446,7 +446,7 @@ def test_train_latent_verifier_on_candidate_sets_and_steer_with_it(components, t
     from lerobot_vital.experiment.bundle import write_bundle
     from lerobot_vital.experiment.diagnostics import load_steered
     from lerobot_vital.scripts.record_candidates import RecordCandidatesConfig, record_candidates
-    from lerobot_vital.scripts.train_latent_verifier import TrainLatentVerifierConfig, run
+    from lerobot_vital.scripts.train_latent_verifier import TrainLatentVerifierConfig, recorded_path, run
     from lerobot_vital.verifiers import LatentProgressVerifier, load_visual_verifier
     from lerobot_vital.verifiers.candidates import CandidateSets
     from lerobot_vital.world_model import load_world_model
@@ -495,9 +495,14 @@ def test_train_latent_verifier_on_candidate_sets_and_steer_with_it(components, t
         str(bundle), "vital", visual_verifier_path=str(tmp_path / "latent" / "verifier")
     )
     assert policy.steerer.visual_verifier.num_chunks == 2
-    # the head knows the world model it learnt on: the bundle's float16 copy of it is that model, other
+    # the head knows the world model it learnt on (its directory recorded relative to the working
+    # directory when under it): the bundle's float16 copy of it is that model, other
     # weights are refused with the field named
     assert verifier.config.world_model_fingerprint == policy.world_model.fingerprint()
+    assert Path(verifier.config.world_model).resolve() == (bundle / "world_model").resolve()
+    monkeypatch.chdir(tmp_path)
+    assert recorded_path(bundle / "world_model") == "bundle/world_model"
+    assert recorded_path("user/vital-wipe/world_model") == "user/vital-wipe/world_model"
     same, _, _ = load_steered(
         str(bundle),
         "vital",
