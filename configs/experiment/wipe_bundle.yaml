@@ -8,8 +8,9 @@
 # training), a first head on them, then three rounds of 10 episodes steered by ViTaL with the last head
 # (seeds 300050-300059 with the first, 300060-300069 with the second, 300070-300079 with the third; every
 # candidate executed and labelled), each followed by a head on the training sets and every steered set so
-# far; bundle_latent puts the fourth head in place of the frame verifier the bundle stage wrote. Re-recording the candidate
-# sets needs the bundle as the bundle stage wrote it (its frame verifier breaks the recorder's ties).
+# far; bundle_latent puts the fourth head in place of the frame verifier the bundle stage wrote.
+# Re-recording the candidate sets needs the bundle as the bundle stage wrote it (its frame verifier breaks
+# the recorder's ties).
 root: outputs/vital_sim_wipe
 tasks: [wipe]
 stages: [demos, base, world_model, ablations, verifiers, eval_models, bundle, candidates, latent_verifier, bundle_latent]
