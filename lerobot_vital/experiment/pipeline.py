@@ -18,6 +18,8 @@ plus rollouts to ``world_model/`` and ``verifiers/``. Stages, in order:
 ``latent_verifier`` progress head on the bundle's imagined latents (rounds on  lerobot-vital-train-latent-verifier
                  ViTaL's own states: ``steered_candidate_episodes``, ``latent_rounds``)
 ``bundle_latent`` that head made the bundle's visual verifier                    copied into ``<bundle>/visual_verifier``
+``tactile_head`` tactile alignment head on the demos + rollouts of the bundle   lerobot-vital-train-verifiers
+                 (``tactile_rollouts``, ``tactile_steered_rollouts``), made its tactile verifier
 ``eval``         every steering method, 10 trials per goal, fixed seeds          lerobot-eval
 ``report``       tables, plots and JSON in ``benchmarks/results``              lerobot_vital.experiment.report
 """
@@ -52,6 +54,7 @@ STAGES = (
     "candidates",
     "latent_verifier",
     "bundle_latent",
+    "tactile_head",
     "eval",
     "report",
 )
@@ -125,6 +128,11 @@ class ExperimentConfig:
         latent_rounds: rounds of the latent head when ``steered_candidate_episodes`` is above 0.
         eval_verifier: the visual verifier the steered methods are evaluated with: ``progress`` (the
             ``verifiers`` stage's, or the bundle's) or ``latent`` (the ``latent_verifier`` stage's).
+        tactile_rollouts / tactile_steered_rollouts: with either above 0, ``tactile_head`` records that
+            many episodes of the bundle's base policy (seeds from ``tactile_seed``) and of the bundle steered
+            by ViTaL (from ``tactile_seed`` + 10000), trains a tactile alignment head on them and the
+            demonstrations (the states the policy presses in, which scripted demonstrations rarely show),
+            makes it the bundle's tactile verifier, and the steered methods are evaluated with it.
     """
 
     root: str = "/work/vital_runs"
@@ -171,6 +179,9 @@ class ExperimentConfig:
     steered_candidate_episodes: int = 0
     latent_rounds: int = 2
     eval_verifier: str = "progress"
+    tactile_rollouts: int = 0
+    tactile_steered_rollouts: int = 0
+    tactile_seed: int = 500000
 
     def __post_init__(self) -> None:
         if self.latent_rounds < 1:
@@ -569,6 +580,63 @@ class TaskRun:
         if replace_part(self.bundle(), "visual_verifier", self.latent_verifier()):
             logger.info("[%s] %s now steers with %s", self.task, self.bundle(), self.latent_verifier())
 
+    def tactile_head(self) -> Path | None:
+        """The ``tactile_head`` stage's tactile verifier; None when the config asks for no rollouts."""
+        if self.cfg.tactile_rollouts <= 0 and self.cfg.tactile_steered_rollouts <= 0:
+            return None
+        return self.dir / "verifiers_tactile" / "tactile"
+
+    def stage_tactile_head(self) -> None:
+        from lerobot_vital.experiment.bundle import replace_part
+        from lerobot_vital.experiment.datasets import merge_datasets
+
+        cfg, head = self.cfg, self.tactile_head()
+        if head is None:
+            return
+        if not (self.bundle() / "config.json").is_file():
+            raise FileNotFoundError(
+                f"tactile_head: no steered-policy bundle at {self.bundle()} (run 'bundle')"
+            )
+        sources = [self.demos]
+        for root, episodes, seed, policy in (
+            (
+                self.dir / "tactile_rollouts",
+                cfg.tactile_rollouts,
+                cfg.tactile_seed,
+                self.bundle() / "base_policy",
+            ),
+            (
+                self.dir / "tactile_rollouts_steered",
+                cfg.tactile_steered_rollouts,
+                cfg.tactile_seed + 10_000,
+                None,
+            ),
+        ):
+            if episodes > 0:
+                self.record(root, episodes, seed=seed, policy=policy or self.bundle())
+                sources.append(root)
+        data = self.dir / "tactile_data"
+        total = sum(json.loads((s / "meta" / "info.json").read_text())["total_episodes"] for s in sources)
+        if not self.dataset_done(data, total):
+            merge_datasets(sources, data, self.repo("tactile-data"))
+        if not (head / "config.json").is_file():
+            self.run(
+                [
+                    _bin("lerobot-vital-train-verifiers"),
+                    f"--dataset_root={data}",
+                    f"--repo_id={self.repo('tactile-data')}",
+                    f"--world_model={self.bundle() / 'world_model'}",
+                    f"--output_dir={head.parent}",
+                    f"--device={cfg.device}",
+                    "--progress.enabled=false",
+                    *([f"--tactile_repo_id={self.repo('tactile-verifier')}"] if cfg.push_to_hub else []),
+                    *cfg.verifier_args,
+                ],
+                f"{head.parent.name}.log",
+            )
+        if replace_part(self.bundle(), "tactile_verifier", head):
+            logger.info("[%s] %s now steers with %s", self.task, self.bundle(), head)
+
     def method_dir(self, method: str) -> Path:
         """Evaluations of one method, one folder per goal (``<root>/<task>/<eval_name>/<method>``)."""
         return self.dir / self.cfg.eval_name / method
@@ -642,6 +710,13 @@ class TaskRun:
                     "'candidates' and 'latent_verifier' stages)"
                 )
             policy.append(f"--policy.visual_verifier_path={self.latent_verifier()}")
+        head = self.tactile_head()
+        if head is not None and mode != "base" and not self.cfg.use_bundle:
+            if not (head / "config.json").is_file():
+                raise FileNotFoundError(
+                    f"tactile_rollouts: no tactile head at {head} (run the 'tactile_head' stage)"
+                )
+            policy.append(f"--policy.tactile_verifier_path={head}")
         cmd = [
             _bin("lerobot-eval"),
             *policy,

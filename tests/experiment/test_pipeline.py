@@ -1,4 +1,5 @@
 import json
+import shutil
 from pathlib import Path
 
 import draccus
@@ -368,6 +369,79 @@ def test_latent_verifier_third_round_steers_with_the_second_head_on_the_next_see
     assert _latent_run(tmp_path, latent_rounds=3).latent_verifier() == tr.latent_verifier(1)
     with pytest.raises(ValueError, match="latent_rounds"):
         ExperimentConfig(latent_rounds=0)
+
+
+def _dataset(root: Path, episodes: int) -> None:
+    (root / "meta").mkdir(parents=True, exist_ok=True)
+    (root / "meta" / "info.json").write_text(json.dumps({"total_episodes": episodes}))
+
+
+def test_tactile_head_stage_trains_on_rollouts_of_the_bundle_and_ships_the_head(tmp_path, monkeypatch):
+    import lerobot_vital.experiment.datasets as datasets
+
+    assert TaskRun(ExperimentConfig(root=str(tmp_path), tasks=["wipe"]), "wipe").tactile_head() is None
+    cfg = ExperimentConfig(
+        root=str(tmp_path),
+        tasks=["wipe"],
+        bundle_dir=str(tmp_path / "b"),
+        tactile_rollouts=4,
+        tactile_steered_rollouts=2,
+        verifier_args=["--num_val_episodes=2"],
+    )
+    tr = TaskRun(cfg, "wipe")
+    with pytest.raises(FileNotFoundError, match="tactile_head: no steered-policy bundle"):
+        tr.stage_tactile_head()
+    bundle = tr.bundle()
+    (bundle / "tactile_verifier").mkdir(parents=True)
+    (bundle / "config.json").write_text("{}")
+    (bundle / "tactile_verifier" / "config.json").write_text('{"type": "tactile_alignment", "old": true}')
+    _dataset(tr.demos, 5)
+    records, merges, calls = [], [], []
+
+    def record(root, episodes, seed, policy=None):
+        records.append((root, episodes, seed, policy))
+        _dataset(root, episodes)
+
+    def merge(sources, target, repo_id):
+        merges.append(list(sources))
+        _dataset(target, 11)
+
+    def run(cmd, log):
+        calls.append((cmd, log))
+        head = tr.tactile_head()
+        head.mkdir(parents=True)
+        (head / "config.json").write_text('{"type": "tactile_alignment", "old": false}')
+
+    monkeypatch.setattr(tr, "record", record)
+    monkeypatch.setattr(tr, "run", run)
+    monkeypatch.setattr(datasets, "merge_datasets", merge)
+    tr.stage_tactile_head()
+    base_rollouts, steered_rollouts = tr.dir / "tactile_rollouts", tr.dir / "tactile_rollouts_steered"
+    assert records == [
+        (base_rollouts, 4, 500000, bundle / "base_policy"),
+        (steered_rollouts, 2, 510000, bundle),
+    ]
+    assert merges == [[tr.demos, base_rollouts, steered_rollouts]]
+    ((cmd, log),) = calls
+    assert cmd[0].endswith("lerobot-vital-train-verifiers") and log == "verifiers_tactile.log"
+    assert {f"--dataset_root={tr.dir / 'tactile_data'}", f"--world_model={bundle / 'world_model'}"} <= set(
+        cmd
+    )
+    assert {
+        "--progress.enabled=false",
+        "--num_val_episodes=2",
+        f"--output_dir={tr.dir / 'verifiers_tactile'}",
+    } <= set(cmd)
+    assert json.loads((bundle / "tactile_verifier" / "config.json").read_text())["old"] is False
+    tr.stage_tactile_head()  # recorded, merged, trained and shipped: nothing to do
+    assert len(calls) == 1 and len(merges) == 1
+    # the trained models' evaluation steers with the new head; the base policy needs none
+    last = [a for a in tr.eval_command("vital", "orange", tmp_path / "o") if "tactile_verifier_path" in a][-1]
+    assert last == f"--policy.tactile_verifier_path={tr.tactile_head()}"
+    assert not any("tactile_verifier_path" in a for a in tr.eval_command("base", "orange", tmp_path / "o"))
+    shutil.rmtree(tr.tactile_head())
+    with pytest.raises(FileNotFoundError, match="no tactile head"):
+        tr.eval_command("vital", "orange", tmp_path / "o")
 
 
 def _eval(folder, outcomes):
