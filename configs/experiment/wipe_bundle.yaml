@@ -13,7 +13,8 @@
 # the recorder's ties).
 root: outputs/vital_sim_wipe
 tasks: [wipe]
-stages: [demos, base, world_model, ablations, verifiers, eval_models, bundle, candidates, latent_verifier, bundle_latent]
+stages: [demos, base, world_model, ablations, verifiers, eval_models, bundle, candidates, latent_verifier, bundle_latent,
+  tactile_head]
 methods: [base, visual_lookahead_16, tactile_guidance, naive_fusion, vital]
 image_size: 64
 num_demos: 50
@@ -33,6 +34,11 @@ eval_jobs: 2
 num_candidates: 10
 steered_candidate_episodes: 10
 latent_rounds: 4
+# tactile_head: the tactile head the bundle ships, on the demonstrations plus 90 rollouts of the base
+# policy (record seed 500000) and 20 of the bundle steered by ViTaL with the fourth latent head (seed
+# 510000), where the eraser is pressed far harder than the scripted demonstrations ever press it.
+tactile_rollouts: 90
+tactile_steered_rollouts: 20
 num_threads: 1
 bundle_dir: checkpoints/vital_sim
 results_dir: benchmarks/results/wipe
