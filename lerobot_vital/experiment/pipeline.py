@@ -374,17 +374,17 @@ class TaskRun:
                 policy=ckpt / "pretrained_model",
             )
 
-    def stage_wm_data(self) -> None:
+    def merge(self, sources: list[Path], target: Path, what: str) -> None:
+        """Merge the recorded ``sources`` into ``target`` (repo ``what``) unless it holds all their episodes."""
         from lerobot_vital.experiment.datasets import merge_datasets
 
-        if not self.with_rollouts:
-            return
-
-        sources = [self.demos, *self.rollout_roots()]
         total = sum(json.loads((s / "meta" / "info.json").read_text())["total_episodes"] for s in sources)
-        if self.dataset_done(self.wm_data, total):
-            return
-        merge_datasets(sources, self.wm_data, self.repo("wm_data"))
+        if not self.dataset_done(target, total):
+            merge_datasets(sources, target, self.repo(what))
+
+    def stage_wm_data(self) -> None:
+        if self.with_rollouts:
+            self.merge([self.demos, *self.rollout_roots()], self.wm_data, "wm_data")
 
     def _train_world_model(self, config: str, name: str) -> None:
         if (self.world_model(name) / "config.json").is_file():
@@ -588,7 +588,6 @@ class TaskRun:
 
     def stage_tactile_head(self) -> None:
         from lerobot_vital.experiment.bundle import replace_part
-        from lerobot_vital.experiment.datasets import merge_datasets
 
         cfg, head = self.cfg, self.tactile_head()
         if head is None:
@@ -609,16 +608,14 @@ class TaskRun:
                 self.dir / "tactile_rollouts_steered",
                 cfg.tactile_steered_rollouts,
                 cfg.tactile_seed + 10_000,
-                None,
+                self.bundle(),
             ),
         ):
             if episodes > 0:
-                self.record(root, episodes, seed=seed, policy=policy or self.bundle())
+                self.record(root, episodes, seed=seed, policy=policy)
                 sources.append(root)
         data = self.dir / "tactile_data"
-        total = sum(json.loads((s / "meta" / "info.json").read_text())["total_episodes"] for s in sources)
-        if not self.dataset_done(data, total):
-            merge_datasets(sources, data, self.repo("tactile-data"))
+        self.merge(sources, data, "tactile-data")
         if not (head / "config.json").is_file():
             self.run(
                 [
