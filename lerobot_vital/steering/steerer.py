@@ -123,6 +123,7 @@ class Steerer:
         lookahead_noise: str = "independent",
         lookahead_actions: str = "requery",
         lookahead_draws: int = 1,
+        tactile_world_model: LatentWorldModel | None = None,
     ) -> None:
         if mode not in MODES:
             raise ValueError(f"mode={mode!r} is not one of {MODES}")
@@ -132,6 +133,9 @@ class Steerer:
             visual_verifier,
             tactile_verifier,
         )
+        #: the world model whose one-block tactile prediction the tactile stage reads (and the edit
+        #: differentiates): ``world_model`` unless another is given
+        self.tactile_world_model = tactile_world_model or world_model
         self.num_candidates = 1 if mode in ("base", "tactile_guidance") else num_candidates
         self.lookahead_horizon = lookahead_horizon
         self.edit_steps = edit_steps
@@ -165,8 +169,10 @@ class Steerer:
         return lambda x, t: self.sampler.unet(x, t, global_cond)
 
     def _tactile_reward_fn(self, latents: Latents, texts: Sequence[str]):
-        """r(x0) = R_tau(world_model.step(z_t, unnormalise(executed(x0)))[tactile]); differentiable in x0."""
-        wm, key = self.world_model, self.world_model.tactile_key
+        """r(x0) = R_tau(tactile_world_model.step(z_t, unnormalise(executed(x0)))[tactile]); differentiable
+        in x0. latents: the observation encoded by the tactile world model (:meth:`_tactile_latents`)."""
+        wm = self.tactile_world_model
+        key = wm.tactile_key
 
         def reward_fn(x0: Tensor) -> Tensor:
             z = {k: v.clone() for k, v in latents.items()}  # normal tensors, usable under autograd
@@ -175,6 +181,22 @@ class Steerer:
             return tactile_reward(self.tactile_verifier, z_next[key], texts)
 
         return reward_fn
+
+    def _tactile_latents(self, raw_observation: dict[str, Tensor], latents: Latents | None = None) -> Latents:
+        """The observation as the tactile world model encodes it (``latents``, the world model's encoding,
+        when it is the world model)."""
+        if latents is not None and self.tactile_world_model is self.world_model:
+            return latents
+        return self.tactile_world_model.encode(raw_observation)
+
+    def _predicted_touch(self, first: Tensor, imagined: list[Latents], tactile_latents: Latents, n: int):
+        """Each candidate's predicted tactile latent after its executed chunk (B * N, P, D): the lookahead's
+        first chunk, or, with a separate tactile world model, that model's one-block prediction."""
+        wm = self.tactile_world_model
+        if wm is self.world_model:
+            return imagined[0][wm.tactile_key]
+        raw = self.codec.unnormalize_action(self.sampler.executed(first))
+        return wm.step(_repeat(tactile_latents, n), raw)[wm.tactile_key]
 
     def _score_visual(self, imagined: list[Latents], texts: Sequence[str], n: int) -> Tensor:
         """Score n candidates per env of the (B * n) imagined lookaheads (the latents after each chunk): the
@@ -308,6 +330,7 @@ class Steerer:
 
         with timer.stage("encode"):
             latents = self.world_model.encode(raw_observation)
+            tactile_latents = self._tactile_latents(raw_observation, latents)
 
         if mode == "tactile_guidance":
             unet_fn, timesteps = self._unet_fn(global_cond), self.scheduler.timesteps
@@ -316,7 +339,7 @@ class Steerer:
             with timer.stage("sampling"):
                 sample, _ = guided_denoise(self.scheduler, unet_fn, sample, timesteps[:split])
             with timer.stage("tactile_verification"):
-                reward_fn = self._tactile_reward_fn(latents, tactile_texts)
+                reward_fn = self._tactile_reward_fn(tactile_latents, tactile_texts)
                 actions, rewards = guided_denoise(
                     self.scheduler, unet_fn, sample, timesteps[split:], reward_fn, self.guidance_scale
                 )
@@ -334,7 +357,7 @@ class Steerer:
         if mode in ("tactile_sampling", "naive_fusion"):
             with timer.stage("tactile_verification"):
                 texts = [t for t in tactile_texts for _ in range(n)]
-                lat = imagined[0][self.world_model.tactile_key]
+                lat = self._predicted_touch(first, imagined, tactile_latents, n)
                 tactile_scores = tactile_reward(self.tactile_verifier, lat, texts).view(batch, n)
 
         informative = None
@@ -365,7 +388,7 @@ class Steerer:
         # step where no row selected anything runs no edit at all
         if mode == "vital" and bool(informative.any()):
             with timer.stage("tactile_verification"):
-                edited, rewards = self._edit(anchor, global_cond, latents, tactile_texts, generator)
+                edited, rewards = self._edit(anchor, global_cond, tactile_latents, tactile_texts, generator)
             edited = torch.where(informative[:, None, None], edited, anchor)
             result.apply_edit(sel(edited), rewards)
         return result
@@ -404,6 +427,6 @@ class Steerer:
         lambda unless given. Returns the edited horizon (B, T, A) and the per-step edit rewards."""
         if self.world_model is None or self.tactile_verifier is None:
             raise ValueError("Steerer.edit needs a world model and a tactile verifier")
-        latents = self.world_model.encode(raw_observation)
+        latents = self._tactile_latents(raw_observation)
         global_cond = self.sampler.global_cond(history)
         return self._edit(anchor, global_cond, latents, tactile_texts, generator, edit_steps, guidance_scale)

@@ -41,6 +41,7 @@ def _policy(base_dir, mode="vital", **kw):
         "world_model": kw.pop("world_model", ToyWorldModel()),
         "visual_verifier": kw.pop("visual_verifier", ToyVisualVerifier()),
         "tactile_verifier": kw.pop("tactile_verifier", ToyTactileVerifier()),
+        "tactile_world_model": kw.pop("tactile_world_model", None),
     }
     kw.setdefault("phase_plan_path", PLAN)
     cfg = VitalSteeredConfig(base_policy_path=str(base_dir), mode=mode, device="cpu", push_to_hub=False, **kw)
@@ -519,3 +520,45 @@ def test_a_latent_verifier_must_read_what_the_world_model_predicts(tiny_policy_d
         _policy(tiny_policy_dir, mode="vital", visual_verifier=Elsewhere())
     with pytest.raises(ValueError, match="reads 2 chunks of the lookahead"):
         _policy(tiny_policy_dir, mode="vital", visual_verifier=ToyLatentVerifier(), lookahead_horizon=8)
+
+
+def _other_dynamics() -> ToyWorldModel:
+    """A toy world model with the same encoder and other dynamics (like one trained on with --init_from)."""
+    wm = ToyWorldModel()
+    with torch.no_grad():
+        wm.effect.copy_(0.05 * torch.randn(wm.effect.shape, generator=torch.Generator().manual_seed(7)))
+    return wm
+
+
+def test_a_tactile_world_model_drives_the_tactile_stage_and_leaves_the_lookahead_alone(tiny_policy_dir):
+    """With policy.tactile_world_model_path the tactile rewards and the edit read that model's one-block
+    prediction, while the visual lookahead is still the world model's."""
+    noise = torch.randn(4, 16, 7, generator=torch.Generator().manual_seed(5))
+    scored = {}
+    for name, wm, twm in (("plain", ToyWorldModel(), None), ("split", ToyWorldModel(), _other_dynamics())):
+        policy = _policy(
+            tiny_policy_dir, mode="vital", num_candidates=4, world_model=wm, tactile_world_model=twm
+        )
+        policy.predict_action_chunk(_batch(), noise=noise)
+        scored[name] = policy.trace[-1]
+        if twm is not None:
+            assert twm.encode_calls == 1 and policy.steerer.tactile_world_model is twm
+    plain, split = scored["plain"], scored["split"]
+    assert split["visual_scores"] == plain["visual_scores"] and split["chosen"] == plain["chosen"]
+    assert split["edit_rewards"] != plain["edit_rewards"]
+
+    # tactile sampling ranks by the tactile world model's prediction: what the policy with it as its only
+    # world model scores on the same candidates
+    twm = _other_dynamics()
+    split = _policy(tiny_policy_dir, mode="tactile_sampling", num_candidates=4, tactile_world_model=twm)
+    alone = _policy(tiny_policy_dir, mode="tactile_sampling", num_candidates=4, world_model=_other_dynamics())
+    plain = _policy(tiny_policy_dir, mode="tactile_sampling", num_candidates=4)
+    rewards = []
+    for policy in (split, alone, plain):
+        policy.predict_action_chunk(_batch(), noise=noise)
+        rewards.append(torch.tensor(policy.trace[-1]["tactile_rewards"]))
+    torch.testing.assert_close(rewards[0], rewards[1])
+    assert not torch.allclose(rewards[0], rewards[2])
+
+    with pytest.raises(ValueError, match="tactile_world_model_path.*must match"):
+        _policy(tiny_policy_dir, tactile_world_model=ToyWorldModel(block_size=4))

@@ -40,6 +40,12 @@ class VitalSteeredConfig(PreTrainedConfig):
             ``lerobot_vital.verifiers.load_visual_verifier``). Needed by the visual modes; optional in the
             tactile modes, where it only drives phase switches on the real frame.
         tactile_verifier_path: Directory, Hub id or spec of a tactile verifier. Needed by the tactile modes.
+        tactile_world_model_path: Optional second world model (directory or Hub id) whose one-block tactile
+            prediction the tactile stage scores and the edit differentiates, while ``world_model_path``
+            still imagines the visual lookahead: e.g. the same world model with its dynamics trained on
+            further rollouts (``lerobot-vital-train-world-model --init_from``), where a latent visual
+            verifier is bound to the first one's weights. Same tactile key, block size and action size.
+            None: the world model serves both stages (the paper).
         phase_plan_path: YAML phase plan (``configs/phase_plans/*.yaml``). Without it every instruction is
             one phase whose visual objective is the instruction itself (tactile modes need a plan).
         mode: One of ``base``, ``visual_lookahead``, ``tactile_sampling``, ``tactile_guidance``,
@@ -95,6 +101,7 @@ class VitalSteeredConfig(PreTrainedConfig):
     world_model_path: str | None = None
     visual_verifier_path: str | None = None
     tactile_verifier_path: str | None = None
+    tactile_world_model_path: str | None = None
     phase_plan_path: str | None = None
 
     mode: str = "vital"

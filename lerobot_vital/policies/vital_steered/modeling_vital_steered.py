@@ -45,12 +45,22 @@ T = TypeVar("T", bound="VitalSteeredPolicy")
 
 ACTION = "action"
 #: sub-folders of a saved steered policy
-BASE_DIR, WM_DIR, VISUAL_DIR, TACTILE_DIR, PLAN_FILE = (
+BASE_DIR, WM_DIR, VISUAL_DIR, TACTILE_DIR, TACTILE_WM_DIR, PLAN_FILE = (
     "base_policy",
     "world_model",
     "visual_verifier",
     "tactile_verifier",
+    "tactile_world_model",
     "phase_plans.yaml",
+)
+#: the config's component paths, which ``save_pretrained`` makes relative and ``from_pretrained`` resolves
+PATH_FIELDS = (
+    "base_policy_path",
+    "world_model_path",
+    "visual_verifier_path",
+    "tactile_verifier_path",
+    "tactile_world_model_path",
+    "phase_plan_path",
 )
 
 
@@ -107,6 +117,7 @@ class VitalSteeredPolicy(PreTrainedPolicy):
         world_model: LatentWorldModel | None = None,
         visual_verifier: VisualVerifier | None = None,
         tactile_verifier: TactileVerifier | None = None,
+        tactile_world_model: LatentWorldModel | None = None,
         **kwargs,
     ) -> None:
         """Components given as arguments take precedence over the config's paths (handy in code/tests)."""
@@ -134,6 +145,11 @@ class VitalSteeredPolicy(PreTrainedPolicy):
         )
         self.visual_verifier = visual_verifier or _load_component("visual", config.visual_verifier_path)
         self.tactile_verifier = tactile_verifier or _load_component("tactile", config.tactile_verifier_path)
+        self.tactile_world_model = tactile_world_model or (
+            _load_component("world_model", config.tactile_world_model_path)
+            if config.needs_tactile_verifier
+            else None
+        )
         self._check_components()
         self.plans: dict[str, PhasePlan] = (
             load_phase_plans(config.phase_plan_path, config.phase_threshold) if config.phase_plan_path else {}
@@ -158,6 +174,7 @@ class VitalSteeredPolicy(PreTrainedPolicy):
             lookahead_noise=config.lookahead_noise,
             lookahead_actions=config.lookahead_actions,
             lookahead_draws=config.lookahead_draws,
+            tactile_world_model=self.tactile_world_model,
         )
         self.trace: list[dict] = []
         self._resets = -1  # reset() counts episodes: the k-th one seeds the steering noise with seed + k
@@ -234,6 +251,15 @@ class VitalSteeredPolicy(PreTrainedPolicy):
                 )
         if cfg.needs_tactile_verifier and wm.tactile_key is None:
             raise ValueError(f"policy.mode={cfg.mode!r} needs a world model with a tactile stream")
+        twm = self.tactile_world_model
+        if twm is not None:
+            mine = (twm.tactile_key, twm.block_size, twm.action_dim, getattr(twm, "tactile_window", 1))
+            theirs = (wm.tactile_key, wm.block_size, wm.action_dim, getattr(wm, "tactile_window", 1))
+            if mine != theirs:
+                raise ValueError(
+                    "policy.tactile_world_model_path: (tactile key, block size, action size, tactile window) "
+                    f"= {mine} must match policy.world_model_path's {theirs}"
+                )
         if cfg.needs_visual_verifier and cfg.lookahead_horizon % wm.block_size:
             raise ValueError(
                 f"policy.lookahead_horizon={cfg.lookahead_horizon} must be a multiple of h={wm.block_size}"
@@ -452,6 +478,7 @@ class VitalSteeredPolicy(PreTrainedPolicy):
             ("world_model", WM_DIR, "world_model_path"),
             ("visual_verifier", VISUAL_DIR, "visual_verifier_path"),
             ("tactile_verifier", TACTILE_DIR, "tactile_verifier_path"),
+            ("tactile_world_model", TACTILE_WM_DIR, "tactile_world_model_path"),
         ):
             component = getattr(self, attr)
             if component is not None and hasattr(component, "save_pretrained"):
@@ -480,13 +507,7 @@ class VitalSteeredPolicy(PreTrainedPolicy):
         if config is None:
             config = PreTrainedConfig.from_pretrained(root)
         updates = {}
-        for field_name in (
-            "base_policy_path",
-            "world_model_path",
-            "visual_verifier_path",
-            "tactile_verifier_path",
-            "phase_plan_path",
-        ):
+        for field_name in PATH_FIELDS:
             value = getattr(config, field_name)
             if value and not os.path.isabs(value) and (Path(root) / value).exists():
                 updates[field_name] = str(Path(root) / value)
