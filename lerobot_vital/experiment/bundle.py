@@ -17,7 +17,7 @@ import torch
 from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 
-from lerobot_vital.world_model.cache import swap_in_dir
+from lerobot_vital.world_model.cache import swap_in_dir, write_json_atomic
 
 DTYPES = {"float32": torch.float32, "float16": torch.float16, "bfloat16": torch.bfloat16}
 
@@ -58,11 +58,13 @@ def _drop_source_paths(bundle: Path) -> None:
             config.write_text(json.dumps(data, indent=4) + "\n")
 
 
-def replace_part(bundle: str | Path, part: str, source: str | Path) -> bool:
+def replace_part(bundle: str | Path, part: str, source: str | Path, config_field: str | None = None) -> bool:
     """Make ``<bundle>/<part>`` (a component directory such as ``visual_verifier``) a copy of ``source``.
 
     The copy is written beside the part and swapped in, so an interrupted call leaves the old part in
-    place. Returns False (and writes nothing) when the part already holds exactly ``source``'s files.
+    place. ``config_field``: the bundle config's path field naming the part (``tactile_world_model_path``
+    for a part the bundle did not have), set to ``part`` once the copy is in place. Returns False (and
+    writes nothing) when the part already holds exactly ``source``'s files and the field names it.
     """
     bundle, source = Path(bundle), Path(source)
     if not (bundle / "config.json").is_file():
@@ -70,15 +72,23 @@ def replace_part(bundle: str | Path, part: str, source: str | Path) -> bool:
     if not (source / "config.json").is_file():
         raise FileNotFoundError(f"source: {source} has no config.json (not a component directory)")
     target = bundle / part
+    config = json.loads((bundle / "config.json").read_text())
+    named = config_field is None or config.get(config_field) == part
     files = sorted(p.relative_to(source) for p in source.rglob("*") if p.is_file())
-    if target.is_dir() and files == sorted(p.relative_to(target) for p in target.rglob("*") if p.is_file()):
-        if all((source / f).read_bytes() == (target / f).read_bytes() for f in files):
+    same = target.is_dir() and files == sorted(
+        p.relative_to(target) for p in target.rglob("*") if p.is_file()
+    )
+    if same and all((source / f).read_bytes() == (target / f).read_bytes() for f in files):
+        if named:
             return False
-    tmp = target.with_name(target.name + ".partial")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    shutil.copytree(source, tmp)
-    swap_in_dir(tmp, target)
+    else:
+        tmp = target.with_name(target.name + ".partial")
+        if tmp.exists():
+            shutil.rmtree(tmp)
+        shutil.copytree(source, tmp)
+        swap_in_dir(tmp, target)
+    if not named:
+        write_json_atomic(bundle / "config.json", {**config, config_field: part})
     return True
 
 

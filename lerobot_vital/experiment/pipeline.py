@@ -133,6 +133,12 @@ class ExperimentConfig:
             by ViTaL (from ``tactile_seed`` + 10000), trains a tactile alignment head on them and the
             demonstrations (the states the policy presses in, which scripted demonstrations rarely show),
             makes it the bundle's tactile verifier, and the steered methods are evaluated with it.
+        tactile_world_model_steps / tactile_world_model_args: with steps above 0, ``tactile_head`` first
+            trains the bundle's world model's dynamics on for that many steps on the same data
+            (``--init_from``: encoders and decoders kept; extra ``lerobot-vital-train-world-model``
+            arguments), trains the head on that model's predictions and ships both, the model as the
+            bundle's ``tactile_world_model`` (``policy.tactile_world_model_path``: the tactile stage reads
+            it, the visual lookahead keeps the world model its latent head was trained on).
     """
 
     root: str = "/work/vital_runs"
@@ -182,6 +188,8 @@ class ExperimentConfig:
     tactile_rollouts: int = 0
     tactile_steered_rollouts: int = 0
     tactile_seed: int = 500000
+    tactile_world_model_steps: int = 0
+    tactile_world_model_args: list[str] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         if self.latent_rounds < 1:
@@ -586,6 +594,12 @@ class TaskRun:
             return None
         return self.dir / "verifiers_tactile" / "tactile"
 
+    def tactile_world_model(self) -> Path | None:
+        """The ``tactile_head`` stage's world model for the tactile stage; None unless the config asks."""
+        if self.tactile_head() is None or self.cfg.tactile_world_model_steps <= 0:
+            return None
+        return self.dir / "tactile_world_model" / "pretrained_model"
+
     def stage_tactile_head(self) -> None:
         from lerobot_vital.experiment.bundle import replace_part
 
@@ -616,13 +630,30 @@ class TaskRun:
                 sources.append(root)
         data = self.dir / "tactile_data"
         self.merge(sources, data, "tactile-data")
+        world_model = self.tactile_world_model() or self.bundle() / "world_model"
+        if world_model != self.bundle() / "world_model" and not (world_model / "config.json").is_file():
+            self.run(
+                [
+                    _bin("lerobot-vital-train-world-model"),
+                    f"--config_path={cfg.world_model_config}",
+                    f"--dataset_root={data}",
+                    f"--repo_id={self.repo('tactile-data')}",
+                    f"--init_from={self.bundle() / 'world_model'}",
+                    f"--dynamics.steps={cfg.tactile_world_model_steps}",
+                    f"--output_dir={world_model.parent}",
+                    f"--push_to_hub={str(cfg.push_to_hub).lower()}",
+                    *([f"--hub_repo_id={self.repo('tactile-world-model')}"] if cfg.push_to_hub else []),
+                    *cfg.tactile_world_model_args,
+                ],
+                f"{world_model.parent.name}.log",
+            )
         if not (head / "config.json").is_file():
             self.run(
                 [
                     _bin("lerobot-vital-train-verifiers"),
                     f"--dataset_root={data}",
                     f"--repo_id={self.repo('tactile-data')}",
-                    f"--world_model={self.bundle() / 'world_model'}",
+                    f"--world_model={world_model}",
                     f"--output_dir={head.parent}",
                     f"--device={cfg.device}",
                     "--progress.enabled=false",
@@ -631,8 +662,12 @@ class TaskRun:
                 ],
                 f"{head.parent.name}.log",
             )
-        if replace_part(self.bundle(), "tactile_verifier", head):
-            logger.info("[%s] %s now steers with %s", self.task, self.bundle(), head)
+        parts = [("tactile_verifier", head, None)]
+        if self.tactile_world_model() is not None:
+            parts.append(("tactile_world_model", world_model, "tactile_world_model_path"))
+        for part, source, field_name in parts:
+            if replace_part(self.bundle(), part, source, config_field=field_name):
+                logger.info("[%s] %s now steers with %s", self.task, self.bundle(), source)
 
     def method_dir(self, method: str) -> Path:
         """Evaluations of one method, one folder per goal (``<root>/<task>/<eval_name>/<method>``)."""
@@ -714,6 +749,13 @@ class TaskRun:
                     f"tactile_rollouts: no tactile head at {head} (run the 'tactile_head' stage)"
                 )
             policy.append(f"--policy.tactile_verifier_path={head}")
+            wm = self.tactile_world_model()
+            if wm is not None:
+                if not (wm / "config.json").is_file():
+                    raise FileNotFoundError(
+                        f"tactile_world_model_steps: no tactile world model at {wm} (run the 'tactile_head' stage)"
+                    )
+                policy.append(f"--policy.tactile_world_model_path={wm}")
         cmd = [
             _bin("lerobot-eval"),
             *policy,

@@ -444,6 +444,62 @@ def test_tactile_head_stage_trains_on_rollouts_of_the_bundle_and_ships_the_head(
         tr.eval_command("vital", "orange", tmp_path / "o")
 
 
+def test_tactile_head_stage_can_train_a_tactile_world_model_and_ships_it_beside_the_head(
+    tmp_path, monkeypatch
+):
+    import lerobot_vital.experiment.datasets as datasets
+
+    cfg = ExperimentConfig(
+        root=str(tmp_path),
+        tasks=["wipe"],
+        bundle_dir=str(tmp_path / "b"),
+        tactile_rollouts=3,
+        tactile_world_model_steps=40,
+        tactile_world_model_args=["--num_val_episodes=1"],
+    )
+    tr = TaskRun(cfg, "wipe")
+    bundle, wm = tr.bundle(), tr.tactile_world_model()
+    assert wm == tr.dir / "tactile_world_model" / "pretrained_model"
+    (bundle / "tactile_verifier").mkdir(parents=True)
+    (bundle / "config.json").write_text('{"type": "vital_steered", "tactile_world_model_path": null}')
+    (bundle / "tactile_verifier" / "config.json").write_text("{}")
+    _dataset(tr.demos, 5)
+    calls = []
+
+    def run(cmd, log):
+        calls.append((cmd, log))
+        out = wm if "world-model" in cmd[0] else tr.tactile_head()
+        out.mkdir(parents=True)
+        (out / "config.json").write_text(json.dumps({"trained_by": log}))
+
+    monkeypatch.setattr(tr, "record", lambda root, episodes, seed, policy=None: _dataset(root, episodes))
+    monkeypatch.setattr(tr, "run", run)
+    monkeypatch.setattr(datasets, "merge_datasets", lambda sources, target, repo_id: _dataset(target, 8))
+    tr.stage_tactile_head()
+    (wm_cmd, wm_log), (head_cmd, _) = calls
+    assert wm_cmd[0].endswith("lerobot-vital-train-world-model") and wm_log == "tactile_world_model.log"
+    assert {
+        f"--dataset_root={tr.dir / 'tactile_data'}",
+        f"--init_from={bundle / 'world_model'}",
+        "--dynamics.steps=40",
+        f"--output_dir={wm.parent}",
+        "--num_val_episodes=1",
+    } <= set(wm_cmd)
+    assert f"--world_model={wm}" in head_cmd  # the head learns on the new model's predictions
+    assert json.loads((bundle / "tactile_world_model" / "config.json").read_text()) == {
+        "trained_by": "tactile_world_model.log"
+    }
+    assert (
+        json.loads((bundle / "config.json").read_text())["tactile_world_model_path"] == "tactile_world_model"
+    )
+    tr.stage_tactile_head()  # trained and shipped: nothing to do
+    assert len(calls) == 2
+    assert f"--policy.tactile_world_model_path={wm}" in tr.eval_command("vital", "orange", tmp_path / "o")
+    shutil.rmtree(wm)
+    with pytest.raises(FileNotFoundError, match="no tactile world model"):
+        tr.eval_command("vital", "orange", tmp_path / "o")
+
+
 def _eval(folder, outcomes):
     """An evaluation folder of ``vital``: outcomes[(goal, seed)] = (success, erased)."""
     (folder / "vital").mkdir(parents=True)
