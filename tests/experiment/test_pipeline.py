@@ -376,19 +376,19 @@ def _dataset(root: Path, episodes: int) -> None:
     (root / "meta" / "info.json").write_text(json.dumps({"total_episodes": episodes}))
 
 
+def _wipe_run(tmp_path, **fields) -> TaskRun:
+    """The wiping task of an experiment under ``tmp_path`` with its bundle in ``tmp_path / "b"``."""
+    cfg = ExperimentConfig(root=str(tmp_path), tasks=["wipe"], bundle_dir=str(tmp_path / "b"), **fields)
+    return TaskRun(cfg, "wipe")
+
+
 def test_tactile_head_stage_trains_on_rollouts_of_the_bundle_and_ships_the_head(tmp_path, monkeypatch):
     import lerobot_vital.experiment.datasets as datasets
 
     assert TaskRun(ExperimentConfig(root=str(tmp_path), tasks=["wipe"]), "wipe").tactile_head() is None
-    cfg = ExperimentConfig(
-        root=str(tmp_path),
-        tasks=["wipe"],
-        bundle_dir=str(tmp_path / "b"),
-        tactile_rollouts=4,
-        tactile_steered_rollouts=2,
-        verifier_args=["--num_val_episodes=2"],
+    tr = _wipe_run(
+        tmp_path, tactile_rollouts=4, tactile_steered_rollouts=2, verifier_args=["--num_val_episodes=2"]
     )
-    tr = TaskRun(cfg, "wipe")
     with pytest.raises(FileNotFoundError, match="tactile_head: no steered-policy bundle"):
         tr.stage_tactile_head()
     bundle = tr.bundle()
@@ -449,15 +449,12 @@ def test_tactile_head_stage_can_train_a_tactile_world_model_and_ships_it_beside_
 ):
     import lerobot_vital.experiment.datasets as datasets
 
-    cfg = ExperimentConfig(
-        root=str(tmp_path),
-        tasks=["wipe"],
-        bundle_dir=str(tmp_path / "b"),
+    tr = _wipe_run(
+        tmp_path,
         tactile_rollouts=3,
         tactile_world_model_steps=40,
         tactile_world_model_args=["--num_val_episodes=1"],
     )
-    tr = TaskRun(cfg, "wipe")
     bundle, wm = tr.bundle(), tr.tactile_world_model()
     assert wm == tr.dir / "tactile_world_model" / "pretrained_model"
     (bundle / "tactile_verifier").mkdir(parents=True)
