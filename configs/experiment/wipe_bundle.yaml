@@ -13,8 +13,8 @@
 # the recorder's ties).
 root: outputs/vital_sim_wipe
 tasks: [wipe]
-stages: [demos, base, world_model, ablations, verifiers, eval_models, bundle, candidates, latent_verifier, bundle_latent,
-  tactile_head]
+stages: [demos, base, world_model, ablations, verifiers, eval_models, bundle, candidates, latent_verifier,
+  bundle_latent, tactile_head]
 methods: [base, visual_lookahead_16, tactile_guidance, naive_fusion, vital]
 image_size: 64
 num_demos: 50
