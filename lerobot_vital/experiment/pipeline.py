@@ -630,8 +630,8 @@ class TaskRun:
                 sources.append(root)
         data = self.dir / "tactile_data"
         self.merge(sources, data, "tactile-data")
-        world_model = self.tactile_world_model() or self.bundle() / "world_model"
-        if world_model != self.bundle() / "world_model" and not (world_model / "config.json").is_file():
+        tactile_wm = self.tactile_world_model()
+        if tactile_wm is not None and not (tactile_wm / "config.json").is_file():
             self.run(
                 [
                     _bin("lerobot-vital-train-world-model"),
@@ -640,12 +640,12 @@ class TaskRun:
                     f"--repo_id={self.repo('tactile-data')}",
                     f"--init_from={self.bundle() / 'world_model'}",
                     f"--dynamics.steps={cfg.tactile_world_model_steps}",
-                    f"--output_dir={world_model.parent}",
+                    f"--output_dir={tactile_wm.parent}",
                     f"--push_to_hub={str(cfg.push_to_hub).lower()}",
                     *([f"--hub_repo_id={self.repo('tactile-world-model')}"] if cfg.push_to_hub else []),
                     *cfg.tactile_world_model_args,
                 ],
-                f"{world_model.parent.name}.log",
+                f"{tactile_wm.parent.name}.log",
             )
         if not (head / "config.json").is_file():
             self.run(
@@ -653,7 +653,7 @@ class TaskRun:
                     _bin("lerobot-vital-train-verifiers"),
                     f"--dataset_root={data}",
                     f"--repo_id={self.repo('tactile-data')}",
-                    f"--world_model={world_model}",
+                    f"--world_model={tactile_wm or self.bundle() / 'world_model'}",
                     f"--output_dir={head.parent}",
                     f"--device={cfg.device}",
                     "--progress.enabled=false",
@@ -663,8 +663,8 @@ class TaskRun:
                 f"{head.parent.name}.log",
             )
         parts = [("tactile_verifier", head, None)]
-        if self.tactile_world_model() is not None:
-            parts.append(("tactile_world_model", world_model, "tactile_world_model_path"))
+        if tactile_wm is not None:
+            parts.append(("tactile_world_model", tactile_wm, "tactile_world_model_path"))
         for part, source, field_name in parts:
             if replace_part(self.bundle(), part, source, config_field=field_name):
                 logger.info("[%s] %s now steers with %s", self.task, self.bundle(), source)

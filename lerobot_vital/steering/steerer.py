@@ -330,7 +330,10 @@ class Steerer:
 
         with timer.stage("encode"):
             latents = self.world_model.encode(raw_observation)
-            tactile_latents = self._tactile_latents(raw_observation, latents)
+            # the tactile stage's encoding; only a mode with one reads it
+            tactile_latents = (
+                self._tactile_latents(raw_observation, latents) if mode in TACTILE_MODES else None
+            )
 
         if mode == "tactile_guidance":
             unet_fn, timesteps = self._unet_fn(global_cond), self.scheduler.timesteps
