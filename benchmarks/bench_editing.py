@@ -10,7 +10,8 @@ policy's own chunk. Variants share their re-noising noise, so differences are pa
 Per chunk: mean eraser-board force (wiping) or gel force (other tasks), the fraction of steps in the
 task's target contact state (wiping: firm), the change of the commanded goal's progress, whether the
 object is still held at the end, and how far the edit moved the executed actions (normalised units; dgrip:
-the mean change of the gripper command, + closing harder). Also per tactile objective of the phase plan.
+the mean change of the gripper command, + closing harder). Also per tactile objective of the phase plan and
+per contact state at the steering step (wiping: does the edit press harder where it is already excessive?).
 
     python benchmarks/bench_editing.py --policy_path=checkpoints/vital_sim/wipe --episodes=6 \\
         --variants=anchor,4:0,4:10,2:10,8:10
@@ -55,6 +56,8 @@ def summarise(rows: list[dict], variants: list[str]) -> dict:
     steps, those that start in contact, and those under each tactile objective of the phase plan."""
     summary = {}
     subsets = [("all", lambda r: True), ("in_contact", lambda r: r["contact_at_start"])]
+    for state in dict.fromkeys(r["state_at_start"] for r in rows):
+        subsets.append((f"state at start: {state}", lambda r, state=state: r["state_at_start"] == state))
     for text in dict.fromkeys(r["tactile_text"] for r in rows):
         subsets.append((f"tactile: {text}", lambda r, text=text: r["tactile_text"] == text))
     for subset, keep in subsets:
@@ -106,7 +109,7 @@ def main() -> None:
     variants = [v.strip() for v in args.variants.split(",") if v.strip()]
     parsed = {v: parse_variant(v) for v in variants}
 
-    from lerobot_vital.envs.tasks import GOALS
+    from lerobot_vital.envs.tasks import GOALS, ContactState
     from lerobot_vital.envs.vital_sim_env import VitalSimEnv
 
     overrides = component_overrides(args)
@@ -116,6 +119,11 @@ def main() -> None:
     target = TARGET_CONTACT_STATE[args.task]
     sampler, steerer = policy.sampler, policy.steerer
     rows, episodes, start_time = [], [], time.perf_counter()
+    last_info = {}
+
+    def track(step, info):  # the contact state the env reported after the last executed step
+        last_info.update(info)
+        return False
 
     for e in range(args.episodes):
         seed, goal = args.seed + e, GOALS[args.task][e % 2]
@@ -128,6 +136,7 @@ def main() -> None:
                 "episode": e,
                 "step": len(prefix),
                 "contact_at_start": main_contact_force(env) > 1.0,
+                "state_at_start": ContactState(last_info.get("contact_state", 0)).name.lower(),
                 "tactile_text": last["phases"][0].tactile,
                 "variants": {},
             }
@@ -155,7 +164,8 @@ def main() -> None:
                 row["variants"][name] = measured
             rows.append(row)
 
-        prefix, info = run_steered_episode(env, policy, pre, post, seed, goal, on_steer)
+        last_info.clear()
+        prefix, info = run_steered_episode(env, policy, pre, post, seed, goal, on_steer, stop=track)
         episodes.append({"seed": seed, "goal": goal, "progress": info["progress"], "steps": len(prefix)})
         print(
             f"episode {e} seed {seed} {goal}: final progress {info['progress']:.2f}, "

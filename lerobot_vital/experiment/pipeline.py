@@ -209,6 +209,16 @@ class ExperimentConfig:
             raise ValueError("push_to_hub=true needs hub_namespace")
 
 
+def require_part(path: Path, field: str, what: str, *stages: str) -> Path:
+    """``path`` when it holds a saved part (a ``config.json``); else an error naming the config field that
+    needs it and the stages that make it."""
+    if not (path / "config.json").is_file():
+        names = " and ".join(f"'{s}'" for s in stages)
+        plural = "s" if len(stages) > 1 else ""
+        raise FileNotFoundError(f"{field}: no {what} at {path} (run the {names} stage{plural} first)")
+    return path
+
+
 def _bin(name: str) -> str:
     """A console script of this environment (falls back to PATH)."""
     local = Path(sys.executable).parent / name
@@ -580,11 +590,9 @@ class TaskRun:
     def stage_bundle_latent(self) -> None:
         from lerobot_vital.experiment.bundle import replace_part
 
-        if not (self.latent_verifier() / "config.json").is_file():
-            raise FileNotFoundError(
-                f"bundle_latent: no latent verifier at {self.latent_verifier()} (run the 'candidates' and "
-                "'latent_verifier' stages)"
-            )
+        require_part(
+            self.latent_verifier(), "bundle_latent", "latent verifier", "candidates", "latent_verifier"
+        )
         if replace_part(self.bundle(), "visual_verifier", self.latent_verifier()):
             logger.info("[%s] %s now steers with %s", self.task, self.bundle(), self.latent_verifier())
 
@@ -606,10 +614,7 @@ class TaskRun:
         cfg, head = self.cfg, self.tactile_head()
         if head is None:
             return
-        if not (self.bundle() / "config.json").is_file():
-            raise FileNotFoundError(
-                f"tactile_head: no steered-policy bundle at {self.bundle()} (run 'bundle')"
-            )
+        require_part(self.bundle(), "tactile_head", "steered-policy bundle", "bundle")
         sources = [self.demos]
         for root, episodes, seed, policy in (
             (
@@ -684,10 +689,7 @@ class TaskRun:
                 if variant != "base":
                     logger.warning("skipping %s on %s: bundles hold the vision-only base", method, self.task)
                     continue
-                if not (self.bundle() / "config.json").is_file():
-                    raise FileNotFoundError(
-                        f"use_bundle: no steered-policy bundle at {self.bundle()} (run the 'bundle' stage)"
-                    )
+                require_part(self.bundle(), "use_bundle", "steered-policy bundle", "bundle")
             elif not self.base_checkpoint(variant).exists():
                 logger.warning("skipping %s on %s: no %s checkpoint", method, self.task, variant)
                 continue
@@ -736,25 +738,21 @@ class TaskRun:
                     f"--policy.tactile_verifier_path={self.verifier('tactile')}",
                 ]
         if self.cfg.eval_verifier == "latent" and mode != "base":
-            if not (self.latent_verifier() / "config.json").is_file():
-                raise FileNotFoundError(
-                    f"eval_verifier=latent: no latent verifier at {self.latent_verifier()} (run the "
-                    "'candidates' and 'latent_verifier' stages)"
-                )
-            policy.append(f"--policy.visual_verifier_path={self.latent_verifier()}")
+            latent = require_part(
+                self.latent_verifier(),
+                "eval_verifier=latent",
+                "latent verifier",
+                "candidates",
+                "latent_verifier",
+            )
+            policy.append(f"--policy.visual_verifier_path={latent}")
         head = self.tactile_head()
         if head is not None and mode != "base" and not self.cfg.use_bundle:
-            if not (head / "config.json").is_file():
-                raise FileNotFoundError(
-                    f"tactile_rollouts: no tactile head at {head} (run the 'tactile_head' stage)"
-                )
+            require_part(head, "tactile_rollouts", "tactile head", "tactile_head")
             policy.append(f"--policy.tactile_verifier_path={head}")
             wm = self.tactile_world_model()
             if wm is not None:
-                if not (wm / "config.json").is_file():
-                    raise FileNotFoundError(
-                        f"tactile_world_model_steps: no tactile world model at {wm} (run the 'tactile_head' stage)"
-                    )
+                require_part(wm, "tactile_world_model_steps", "tactile world model", "tactile_head")
                 policy.append(f"--policy.tactile_world_model_path={wm}")
         cmd = [
             _bin("lerobot-eval"),
