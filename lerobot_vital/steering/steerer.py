@@ -231,7 +231,7 @@ class Steerer:
         n = self.num_candidates
         with timer.stage("sampling"):
             first = self.sampler.sample(global_cond.repeat_interleave(n, dim=0), noise)
-        if self.world_model is None:
+        if self.world_model is None or num_chunks == 0:
             return first, []
         with timer.stage("interleaving"):
             return first, self.lookahead(first, history, latents, num_chunks, generator)
@@ -328,8 +328,10 @@ class Steerer:
                 actions = self.sampler.sample(global_cond, noise)
             return SteeringResult(actions=sel(actions), chosen=[0] * batch)
 
+        # without a lookahead, a separate tactile world model does all the imagining: the world model is idle
+        lookahead = mode in VISUAL_MODES or self.tactile_world_model is self.world_model
         with timer.stage("encode"):
-            latents = self.world_model.encode(raw_observation)
+            latents = self.world_model.encode(raw_observation) if lookahead else None
             # the tactile stage's encoding; only a mode with one reads it
             tactile_latents = (
                 self._tactile_latents(raw_observation, latents) if mode in TACTILE_MODES else None
@@ -348,7 +350,7 @@ class Steerer:
                 )
             return SteeringResult(actions=sel(actions), chosen=[0] * batch, edit_rewards=rewards)
 
-        num_chunks = self.lookahead_horizon // self.h if mode in VISUAL_MODES else 1
+        num_chunks = self.lookahead_horizon // self.h if mode in VISUAL_MODES else int(lookahead)
         first, imagined = self._imagine(history, latents, global_cond, noise, num_chunks, timer, generator)
 
         visual_scores = tactile_scores = final = None

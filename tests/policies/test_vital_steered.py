@@ -549,8 +549,10 @@ def test_a_tactile_world_model_drives_the_tactile_stage_and_leaves_the_lookahead
 
     # tactile sampling ranks by the tactile world model's prediction: what the policy with it as its only
     # world model scores on the same candidates
-    twm = _other_dynamics()
-    split = _policy(tiny_policy_dir, mode="tactile_sampling", num_candidates=4, tactile_world_model=twm)
+    twm, idle = _other_dynamics(), ToyWorldModel()
+    split = _policy(
+        tiny_policy_dir, mode="tactile_sampling", num_candidates=4, world_model=idle, tactile_world_model=twm
+    )
     alone = _policy(tiny_policy_dir, mode="tactile_sampling", num_candidates=4, world_model=_other_dynamics())
     plain = _policy(tiny_policy_dir, mode="tactile_sampling", num_candidates=4)
     rewards = []
@@ -559,6 +561,7 @@ def test_a_tactile_world_model_drives_the_tactile_stage_and_leaves_the_lookahead
         rewards.append(torch.tensor(policy.trace[-1]["tactile_rewards"]))
     torch.testing.assert_close(rewards[0], rewards[1])
     assert not torch.allclose(rewards[0], rewards[2])
+    assert idle.encode_calls == 0  # no lookahead: the world model is not run at all
 
     with pytest.raises(ValueError, match="tactile_world_model_path.*must match"):
         _policy(tiny_policy_dir, tactile_world_model=ToyWorldModel(block_size=4))
