@@ -15,11 +15,14 @@ per contact state at the steering step (wiping: does the edit press harder where
 
     python benchmarks/bench_editing.py --policy_path=checkpoints/vital_sim/wipe --episodes=6 \\
         --variants=anchor,4:0,4:10,2:10,8:10
+
+Runs over disjoint seed ranges can go to separate processes; ``--from_json`` merges their JSONs.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from pathlib import Path
 
@@ -34,6 +37,7 @@ from lerobot_vital.experiment.diagnostics import (
     policy_image_size,
     run_steered_episode,
     to_raw_actions,
+    write_json,
     write_results,
 )
 
@@ -98,13 +102,40 @@ def print_table(summary: dict, variants: list[str], task: str, target: str) -> N
             )
 
 
+def from_json(args) -> None:
+    """Merge saved runs over disjoint seed ranges (same variants) and summarise them as one."""
+    runs = sorted((json.loads(Path(p).read_text()) for p in args.from_json), key=lambda r: r["seeds"][0])
+    head, episodes, rows = runs[0], [], []
+    for run in runs:
+        if run["variants"] != head["variants"]:
+            raise ValueError(f"--from_json: variants {run['variants']} differ from {head['variants']}")
+        rows += [{**r, "episode": r["episode"] + len(episodes)} for r in run["steps"]]
+        episodes += run["episodes"]
+    summary = summarise(rows, head["variants"])
+    print_table(summary, head["variants"], head["task"], TARGET_CONTACT_STATE[head["task"]])
+    head.update(
+        seeds=[head["seeds"][0], head["seeds"][0] + len(episodes) - 1],
+        seconds=sum(r["seconds"] for r in runs),
+        merged_from=args.from_json,
+        episodes=episodes,
+        summary=summary,
+        steps=rows,
+    )
+    write_json(args.out, head)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     add_common_arguments(parser, str(Path(__file__).parent / "results" / "editing_wipe.json"), episodes=6)
     parser.add_argument("--variants", default="anchor,4:0,4:10,2:10,8:10")
+    parser.add_argument(
+        "--from_json", nargs="+", default=None, help="merge and summarise saved runs instead of running"
+    )
     args = parser.parse_args()
+    if args.from_json:
+        return from_json(args)
     torch.set_num_threads(args.threads)
     variants = [v.strip() for v in args.variants.split(",") if v.strip()]
     parsed = {v: parse_variant(v) for v in variants}
