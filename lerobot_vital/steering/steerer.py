@@ -328,10 +328,11 @@ class Steerer:
                 actions = self.sampler.sample(global_cond, noise)
             return SteeringResult(actions=sel(actions), chosen=[0] * batch)
 
-        # without a lookahead, a separate tactile world model does all the imagining: the world model is idle
-        lookahead = mode in VISUAL_MODES or self.tactile_world_model is self.world_model
+        # without a visual lookahead, a separate tactile world model does all the imagining: the world model
+        # is idle (tactile sampling steps the world model one block only when it is also the tactile one)
+        world_model_runs = mode in VISUAL_MODES or self.tactile_world_model is self.world_model
         with timer.stage("encode"):
-            latents = self.world_model.encode(raw_observation) if lookahead else None
+            latents = self.world_model.encode(raw_observation) if world_model_runs else None
             # the tactile stage's encoding; only a mode with one reads it
             tactile_latents = (
                 self._tactile_latents(raw_observation, latents) if mode in TACTILE_MODES else None
@@ -350,7 +351,7 @@ class Steerer:
                 )
             return SteeringResult(actions=sel(actions), chosen=[0] * batch, edit_rewards=rewards)
 
-        num_chunks = self.lookahead_horizon // self.h if mode in VISUAL_MODES else int(lookahead)
+        num_chunks = self.lookahead_horizon // self.h if mode in VISUAL_MODES else int(world_model_runs)
         first, imagined = self._imagine(history, latents, global_cond, noise, num_chunks, timer, generator)
 
         visual_scores = tactile_scores = final = None
