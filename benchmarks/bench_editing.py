@@ -22,7 +22,6 @@ Runs over disjoint seed ranges can go to separate processes; ``--from_json`` mer
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
@@ -31,7 +30,9 @@ import torch
 from lerobot_vital.envs.branching import TARGET_CONTACT_STATE, main_contact_force, run_branch
 from lerobot_vital.experiment.diagnostics import (
     add_common_arguments,
+    append_episodes,
     component_overrides,
+    load_seed_runs,
     load_steered,
     mean_se,
     policy_image_size,
@@ -104,13 +105,13 @@ def print_table(summary: dict, variants: list[str], task: str, target: str) -> N
 
 def from_json(args) -> None:
     """Merge saved runs over disjoint seed ranges (same variants) and summarise them as one."""
-    runs = sorted((json.loads(Path(p).read_text()) for p in args.from_json), key=lambda r: r["seeds"][0])
-    head, episodes, rows = runs[0], [], []
+    runs = load_seed_runs(args.from_json)
+    head, merged = runs[0], {"episodes": [], "steps": []}
     for run in runs:
         if run["variants"] != head["variants"]:
             raise ValueError(f"--from_json: variants {run['variants']} differ from {head['variants']}")
-        rows += [{**r, "episode": r["episode"] + len(episodes)} for r in run["steps"]]
-        episodes += run["episodes"]
+        append_episodes(merged, run["episodes"], run["steps"])
+    episodes, rows = merged["episodes"], merged["steps"]
     summary = summarise(rows, head["variants"])
     print_table(summary, head["variants"], head["task"], TARGET_CONTACT_STATE[head["task"]])
     head.update(

@@ -36,7 +36,6 @@ merges their JSON files per variant, in seed order, and summarises them again wi
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
@@ -45,9 +44,11 @@ import torch
 from lerobot_vital.experiment.diagnostics import (
     ORACLE_SCORERS,
     add_common_arguments,
+    append_episodes,
     cell,
     goal_hold_progress,
     load_oracle,
+    load_seed_runs,
     oracle_episode,
     print_markdown_table,
     ranking_rows,
@@ -70,14 +71,13 @@ def parse_variant(text: str) -> tuple[str, bool]:
 
 def merge_runs(paths: list[str]) -> tuple[dict, dict]:
     """Episodes and step records per variant from saved runs, in seed order; and the first run's header."""
-    runs = sorted((json.loads(Path(p).read_text()) for p in paths), key=lambda r: r["seeds"][0])
+    runs = load_seed_runs(paths)
     merged: dict[str, dict] = {}
     for run in runs:
         for variant, d in run["variants"].items():
-            entry = merged.setdefault(variant, {"episodes": [], "steps": []})
-            offset = len(entry["episodes"])
-            entry["episodes"] += d["episodes"]
-            entry["steps"] += [{**r, "episode": r["episode"] + offset} for r in d["steps"]]
+            append_episodes(
+                merged.setdefault(variant, {"episodes": [], "steps": []}), d["episodes"], d["steps"]
+            )
     return merged, runs[0]
 
 

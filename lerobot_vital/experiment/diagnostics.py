@@ -17,6 +17,7 @@ judged reached, on the real frames and on the steered policy's imagined ones (pi
 from __future__ import annotations
 
 import itertools
+import json
 import math
 import platform
 import statistics
@@ -724,6 +725,32 @@ def write_json(out: str, results: dict) -> dict:
     write_json_atomic(Path(out), results)
     print(f"wrote {out}")
     return results
+
+
+def load_seed_runs(paths: list[str]) -> list[dict]:
+    """Saved benchmark runs (each with ``seeds``: [first, last]) in seed order, for merging with
+    :func:`append_episodes`; their seed ranges must not overlap."""
+    runs = []
+    for path in paths:
+        try:
+            run = json.loads(Path(path).read_text())
+            first, last = run["seeds"]
+        except (OSError, ValueError, KeyError, TypeError) as err:
+            raise ValueError(f"--from_json {path}: not a saved benchmark run with 'seeds' ({err})") from None
+        runs.append((first, last, path, run))
+    runs.sort(key=lambda r: r[0])
+    for (_, last, path, _), (first, _, other, _) in itertools.pairwise(runs):
+        if first <= last:
+            raise ValueError(f"--from_json: the seeds of {path} and {other} overlap (seed {first})")
+    return [run for *_, run in runs]
+
+
+def append_episodes(entry: dict, episodes: list, steps: list[dict]) -> None:
+    """Append one run's ``episodes`` and ``steps`` to ``entry`` (both keys), renumbering each step's
+    ``episode`` after the episodes already there."""
+    offset = len(entry["episodes"])
+    entry["episodes"] += episodes
+    entry["steps"] += [{**r, "episode": r["episode"] + offset} for r in steps]
 
 
 def add_common_arguments(parser, default_out: str, episodes: int) -> None:

@@ -1,11 +1,18 @@
 import argparse
+import json
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 import torch
 
 from lerobot_vital import VitalSteeredConfig
-from lerobot_vital.experiment.diagnostics import add_common_arguments, component_overrides
+from lerobot_vital.experiment.diagnostics import (
+    add_common_arguments,
+    append_episodes,
+    component_overrides,
+    load_seed_runs,
+)
 from lerobot_vital.steering.interfaces import STATE_KEY
 
 
@@ -67,3 +74,34 @@ def test_real_latents_encode_the_last_observation_with_a_tactile_window():
     single = _WindowedWorldModel(window=1)
     real_latents(single, [_observation(1)], "wipe")
     assert single.seen[single.tactile_key].shape == (1, 3, 8, 8)
+
+
+def test_saved_runs_merge_in_seed_order_with_their_steps_renumbered(tmp_path):
+    def run(name, first, episodes):
+        steps = [{"episode": e, "seed": first + e} for e in range(episodes) for _ in range(2)]
+        path = tmp_path / name
+        path.write_text(
+            json.dumps(
+                {
+                    "seeds": [first, first + episodes - 1],
+                    "episodes": list(range(first, first + episodes)),
+                    "steps": steps,
+                }
+            )
+        )
+        return str(path)
+
+    later, earlier = run("b.json", 210, 2), run("a.json", 200, 3)
+    merged = {"episodes": [], "steps": []}
+    for saved in load_seed_runs([later, earlier]):
+        append_episodes(merged, saved["episodes"], saved["steps"])
+    assert merged["episodes"] == [200, 201, 202, 210, 211]
+    # each step still points at its own episode, now by its place in the merged list
+    assert all(merged["episodes"][r["episode"]] == r["seed"] for r in merged["steps"])
+    assert [r["episode"] for r in merged["steps"]] == [0, 0, 1, 1, 2, 2, 3, 3, 4, 4]
+
+    with pytest.raises(ValueError, match="overlap"):
+        load_seed_runs([earlier, run("c.json", 202, 2)])
+    (tmp_path / "bad.json").write_text(json.dumps({"episodes": []}))
+    with pytest.raises(ValueError, match="bad.json"):
+        load_seed_runs([str(tmp_path / "bad.json")])
