@@ -72,7 +72,14 @@ METHODS: dict[str, tuple[str, int, str]] = {
     "base_vt": ("base", 16, "base_vt"),
     "vital_vt": ("vital", 16, "base_vt"),
 }
+#: steering modes that score the lookahead with the visual verifier
+VISUAL_MODES = ("visual_lookahead", "naive_fusion", "vital")
 REPO_ROOT = Path(__file__).resolve().parents[2]
+
+
+def maybe_json(path: Path) -> dict | None:
+    """The JSON file at ``path``, or None where there is none."""
+    return json.loads(path.read_text()) if path.is_file() else None
 
 
 @dataclass
@@ -681,8 +688,28 @@ class TaskRun:
     def eval_dir(self, method: str, goal: str) -> Path:
         return self.method_dir(method) / goal
 
+    def lookahead_needed(self) -> tuple[int, Path] | None:
+        """The lookahead (steps) the evaluations' visual verifier reads, and its folder, where it is a
+        latent head on the world model's last chunks (the bundle's, or ``eval_verifier=latent``'s) and no
+        ``eval_args`` entry names another one; None otherwise."""
+        if any(a.startswith("--policy.visual_verifier_path") for a in self.cfg.eval_args):
+            return None
+        if not (self.cfg.use_bundle or self.cfg.eval_verifier == "latent"):
+            return None
+        world_model = self.bundle() / "world_model" if self.cfg.use_bundle else self.world_model()
+        verifier = (
+            self.latent_verifier()
+            if self.cfg.eval_verifier == "latent"
+            else self.bundle() / "visual_verifier"
+        )
+        head, wm = maybe_json(verifier / "config.json"), maybe_json(world_model / "config.json")
+        if head is None or wm is None or "num_chunks" not in head or "block_size" not in wm:
+            return None
+        return head["num_chunks"] * wm["block_size"], verifier
+
     def stage_eval(self) -> None:
         jobs: list[tuple[list[str], str]] = []
+        needed = self.lookahead_needed()
         for method in self.cfg.methods:
             mode, horizon, variant = METHODS[method]
             if self.cfg.use_bundle:
@@ -692,6 +719,17 @@ class TaskRun:
                 require_part(self.bundle(), "use_bundle", "steered-policy bundle", "bundle")
             elif not self.base_checkpoint(variant).exists():
                 logger.warning("skipping %s on %s: no %s checkpoint", method, self.task, variant)
+                continue
+            if needed is not None and mode in VISUAL_MODES and horizon < needed[0]:
+                logger.warning(
+                    "skipping %s on %s: its visual verifier %s reads a %d-step lookahead, the method imagines "
+                    "%d; name a frame verifier for it with --eval_args='[--policy.visual_verifier_path=<dir>]'",
+                    method,
+                    self.task,
+                    needed[1],
+                    needed[0],
+                    horizon,
+                )
                 continue
             for goal in GOALS[self.task]:
                 out = self.eval_dir(method, goal)

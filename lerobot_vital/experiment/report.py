@@ -13,7 +13,7 @@ import statistics
 from pathlib import Path
 
 from lerobot_vital.envs.configuration_vital_sim import ACTION_NAMES
-from lerobot_vital.experiment.pipeline import GOALS, METHODS, ExperimentConfig, TaskRun
+from lerobot_vital.experiment.pipeline import GOALS, METHODS, ExperimentConfig, TaskRun, maybe_json
 from lerobot_vital.steering.timing import STAGES
 
 
@@ -153,10 +153,6 @@ def method_edit_shift(tr: TaskRun, method: str) -> dict | None:
     return {n: statistics.fmean(s[i] for s in shifts) for i, n in enumerate(names)} | {"steps": len(shifts)}
 
 
-def _maybe_json(path: Path) -> dict | None:
-    return json.loads(path.read_text()) if path.is_file() else None
-
-
 def collect(cfg: ExperimentConfig) -> dict:
     out: dict = {"tasks": {}}
     for task in cfg.tasks:
@@ -165,7 +161,7 @@ def collect(cfg: ExperimentConfig) -> dict:
             "success": {m: r for m in METHODS if (r := method_success(tr, m)) is not None},
             "runtime_ms": {m: r for m in METHODS if (r := method_runtime(tr, m)) is not None},
             "edit_shift": {m: r for m in METHODS if (r := method_edit_shift(tr, m)) is not None},
-            "verifiers": _maybe_json(tr.verifiers / "eval" / "preference_accuracy.json"),
+            "verifiers": maybe_json(tr.verifiers / "eval" / "preference_accuracy.json"),
             "world_model": {
                 p.parent.name: json.loads(p.read_text())
                 for p in sorted((tr.world_models / "eval").glob("*/metrics.json"))

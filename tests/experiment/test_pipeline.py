@@ -197,6 +197,46 @@ def test_eval_command_of_a_shipped_bundle(tmp_path):
         tr.stage_eval()
 
 
+def test_methods_whose_lookahead_the_bundles_latent_head_cannot_read_are_skipped(
+    tmp_path, monkeypatch, caplog
+):
+    bundle = tmp_path / "b" / "wipe"
+    for part, config in (("visual_verifier", {"num_chunks": 2}), ("world_model", {"block_size": 8})):
+        (bundle / part).mkdir(parents=True)
+        (bundle / part / "config.json").write_text(json.dumps(config))
+    (bundle / "config.json").write_text(json.dumps({"type": "vital_steered"}))
+
+    def evaluated(**kw):
+        cfg = ExperimentConfig(
+            root=str(tmp_path), tasks=["wipe"], use_bundle=True, bundle_dir=str(tmp_path / "b"), **kw
+        )
+        tr, jobs = TaskRun(cfg, "wipe"), []
+        monkeypatch.setattr(tr, "run_parallel", lambda js, workers: jobs.extend(log for _, log in js))
+        tr.stage_eval()
+        return {log.removeprefix("eval_").rsplit("_", 1)[0] for log in jobs}
+
+    methods = [
+        "base",
+        "visual_lookahead_8",
+        "visual_lookahead_16",
+        "tactile_sampling",
+        "naive_fusion",
+        "vital",
+    ]
+    with caplog.at_level("WARNING"):
+        assert evaluated(methods=methods) == set(methods) - {"visual_lookahead_8"}
+    assert "skipping visual_lookahead_8 on wipe" in caplog.text and "16-step lookahead" in caplog.text
+    # with a frame verifier named for every evaluation, the 8-step lookahead runs
+    frame = ["--policy.visual_verifier_path=/some/frame_verifier"]
+    assert evaluated(methods=methods, eval_args=frame) == set(methods)
+    # the shipped wiping bundle's head reads both chunks of the 16-step lookahead
+    shipped = TaskRun(
+        ExperimentConfig(tasks=["wipe"], use_bundle=True, bundle_dir=str(ROOT / "checkpoints" / "vital_sim")),
+        "wipe",
+    )
+    assert shipped.lookahead_needed()[0] == 16
+
+
 def test_parallel_stage_commands_all_run_and_the_first_failure_is_raised(tmp_path):
     import sys
 
