@@ -151,16 +151,10 @@ def main() -> None:
     target = TARGET_CONTACT_STATE[args.task]
     sampler, steerer = policy.sampler, policy.steerer
     rows, episodes, start_time = [], [], time.perf_counter()
-    last_info = {}
-
-    def track(step, info):  # the contact state the env reported after the last executed step
-        last_info.update(info)
-        return False
-
     for e in range(args.episodes):
         seed, goal = args.seed + e, GOALS[args.task][e % 2]
 
-        def on_steer(prefix, last, e=e, seed=seed, goal=goal):
+        def on_steer(prefix, last, info, e=e, seed=seed, goal=goal):
             result = last["result"]
             anchor_exec = sampler.executed(result.anchor)
             gen = torch.Generator()
@@ -168,7 +162,7 @@ def main() -> None:
                 "episode": e,
                 "step": len(prefix),
                 "contact_at_start": main_contact_force(env) > 1.0,
-                "state_at_start": ContactState(last_info.get("contact_state", 0)).name.lower(),
+                "state_at_start": ContactState(info["contact_state"]).name.lower(),
                 "tactile_text": last["phases"][0].tactile,
                 "variants": {},
             }
@@ -196,8 +190,7 @@ def main() -> None:
                 row["variants"][name] = measured
             rows.append(row)
 
-        last_info.clear()
-        prefix, info = run_steered_episode(env, policy, pre, post, seed, goal, on_steer, stop=track)
+        prefix, info = run_steered_episode(env, policy, pre, post, seed, goal, on_steer)
         episodes.append({"seed": seed, "goal": goal, "progress": info["progress"], "steps": len(prefix)})
         print(
             f"episode {e} seed {seed} {goal}: final progress {info['progress']:.2f}, "

@@ -121,7 +121,7 @@ def main() -> None:
         seed, goal = args.seed + e, GOALS[args.task][e % 2]
         measured = [0]
 
-        def on_steer(prefix, last, e=e, seed=seed, goal=goal, measured=measured):
+        def on_steer(prefix, last, _info, e=e, seed=seed, goal=goal, measured=measured):
             if measured[0] >= args.steps_per_episode:
                 return
             measured[0] += 1

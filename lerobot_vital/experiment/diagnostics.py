@@ -38,8 +38,9 @@ from lerobot_vital.verifiers.candidates import (
     stored_observation,
 )
 
-#: on_steer(prefix (executed raw actions so far), last_steering dict of the policy)
-SteerCallback = Callable[[list[np.ndarray], dict], None]
+#: on_steer(prefix (executed raw actions so far), last_steering dict of the policy, the env's info after the
+#: last executed step (the reset's before the first))
+SteerCallback = Callable[[list[np.ndarray], dict, dict], None]
 
 
 class ExpertPolicy:
@@ -147,7 +148,7 @@ def run_steered_episode(
         with torch.inference_mode():
             action = post(policy.select_action(pre(observation_batch(obs, env.task_description))))
         if steered and policy.last_steering is not None and on_steer is not None:
-            on_steer(list(prefix), policy.last_steering)
+            on_steer(list(prefix), policy.last_steering, info)
         action = action.squeeze(0).cpu().numpy()
         prefix.append(action)
         obs, _, terminated, truncated, info = env.step(action)
@@ -383,7 +384,7 @@ def oracle_episode(
     steps: list[int] = []
     try:
         prefix, info = run_steered_episode(
-            env, policy, pre, post, seed, goal, on_steer=lambda prefix, _: steps.append(len(prefix))
+            env, policy, pre, post, seed, goal, on_steer=lambda prefix, *_: steps.append(len(prefix))
         )
     finally:
         policy.steerer = steerer

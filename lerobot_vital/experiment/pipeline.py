@@ -72,8 +72,6 @@ METHODS: dict[str, tuple[str, int, str]] = {
     "base_vt": ("base", 16, "base_vt"),
     "vital_vt": ("vital", 16, "base_vt"),
 }
-#: steering modes that score the lookahead with the visual verifier
-VISUAL_MODES = ("visual_lookahead", "naive_fusion", "vital")
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -708,6 +706,8 @@ class TaskRun:
         return head["num_chunks"] * wm["block_size"], verifier
 
     def stage_eval(self) -> None:
+        from lerobot_vital.steering.steerer import VISUAL_MODES
+
         jobs: list[tuple[list[str], str]] = []
         needed = self.lookahead_needed()
         for method in self.cfg.methods:

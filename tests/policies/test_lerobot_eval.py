@@ -221,10 +221,10 @@ def test_steered_episode_exposes_each_steering_step_and_its_edit(components, tmp
     env = VitalSimEnv("wipe", "orange", SIZE, episode_length=16)
     calls = []
     prefix, info = run_steered_episode(
-        env, policy, pre, post, 7, "orange", lambda p, last: calls.append((p, last))
+        env, policy, pre, post, 7, "orange", lambda p, last, info: calls.append((p, last, info))
     )
-    assert len(prefix) == 16 and [len(p) for p, _ in calls] == [0, 8]  # one call per chunk of 8
-    p0, last = calls[0]
+    assert len(prefix) == 16 and [len(p) for p, *_ in calls] == [0, 8]  # one call per chunk of 8
+    p0, last, info0 = calls[0]
     result = last["result"]
     assert result.candidates.shape[0] == 3
     assert result.anchor.shape == (1, *result.candidates.shape[1:])
@@ -244,6 +244,11 @@ def test_steered_episode_exposes_each_steering_step_and_its_edit(components, tmp
         VitalSimEnv("wipe", "orange", SIZE, episode_length=16), 7, "orange", prefix[:8], prefix[8:]
     )
     assert branch.infos[-1]["progress"] == info["progress"] and branch.ended
+    # Each steering call is given the env's info after the last executed step (the reset's at first).
+    first = run_branch(VitalSimEnv("wipe", "orange", SIZE, episode_length=16), 7, "orange", [], prefix[:8])
+    keys = ("contact_state", "progress", "gel_force", "erased")
+    assert info0["progress"] == 0.0
+    assert [calls[1][2][k] for k in keys] == [first.infos[-1][k] for k in keys]
 
 
 def test_oracle_anchors_follow_the_simulator_and_the_imagined_one_is_vital(components, tmp_path):

@@ -39,7 +39,7 @@ def test_shipped_bundle_steers_one_chunk_with_its_own_head():
     env = VitalSimEnv("wipe", "orange", policy_image_size(policy), episode_length=8)
     steps = []
     actions, info = run_steered_episode(
-        env, policy, pre, post, 0, "orange", lambda p, last: steps.append(last)
+        env, policy, pre, post, 0, "orange", lambda p, last, _: steps.append(last)
     )
     assert len(actions) == 8 and len(steps) == 1
     result = steps[0]["result"]
