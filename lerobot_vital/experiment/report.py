@@ -270,27 +270,43 @@ def _world_model_table(data: dict) -> list[str]:
     return lines if len(lines) > 2 else []
 
 
+#: the success measures of the paper's Fig. 3, in its order
+SUCCESS_KINDS = ("overall", "visual", "contact")
+
+
 def plot_success(data: dict, path: Path) -> None:
+    """Bar chart like the paper's Fig. 3: one panel per task, overall / visual / contact success per
+    method with binomial standard errors; a method not evaluated on a task has no bars there."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.patches import Patch
 
     tasks = [t for t, d in data["tasks"].items() if d["success"]]
     if not tasks:
         return
     methods = [m for m in METHODS if any(m in data["tasks"][t]["success"] for t in tasks)]
-    fig, ax = plt.subplots(figsize=(2.2 + 1.6 * len(tasks), 3.2))
+    fig, axes = plt.subplots(1, len(tasks), figsize=(1.2 + 3.4 * len(tasks), 3.4), sharey=True, squeeze=False)
     width = 0.8 / len(methods)
-    for i, m in enumerate(methods):
-        vals = [data["tasks"][t]["success"].get(m, {}).get("overall", 0.0) for t in tasks]
-        errs = [data["tasks"][t]["success"].get(m, {}).get("overall_se", 0.0) for t in tasks]
-        ax.bar([j + i * width for j in range(len(tasks))], vals, width, yerr=errs, label=m, capsize=2)
-    ax.set_xticks([j + 0.4 - width / 2 for j in range(len(tasks))], tasks)
-    ax.set_ylabel("overall success (%)")
-    ax.set_ylim(0, 105)
-    ax.legend(fontsize=7, ncols=2)
-    fig.tight_layout()
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for ax, task in zip(axes[0], tasks, strict=True):
+        success = data["tasks"][task]["success"]
+        for i, m in enumerate(methods):
+            if m not in success:
+                continue
+            x = [j + i * width for j in range(len(SUCCESS_KINDS))]
+            vals = [success[m][k] for k in SUCCESS_KINDS]
+            errs = [success[m][f"{k}_se"] for k in SUCCESS_KINDS]
+            colour = colours[i % len(colours)]
+            ax.bar(x, vals, width, yerr=errs, label=m, color=colour, capsize=2)
+        ax.set_xticks([j + 0.4 - width / 2 for j in range(len(SUCCESS_KINDS))], SUCCESS_KINDS)
+        ax.set_title(task)
+        ax.set_ylim(0, 105)
+    axes[0][0].set_ylabel("success (%)")
+    patches = [Patch(color=colours[i % len(colours)], label=m) for i, m in enumerate(methods)]
+    fig.legend(handles=patches, fontsize=7, ncols=min(4, len(methods)), loc="upper center")
+    fig.tight_layout(rect=(0, 0, 1, 0.86))
     fig.savefig(path, dpi=150)
     plt.close(fig)
 
