@@ -118,7 +118,8 @@ class ExperimentConfig:
             ``<root>/<task>`` its results go to, so a variant (``--eval_args='[--policy.edit_steps=8]'
             --eval_name=eval_k8``) is evaluated beside the main run instead of over it.
         use_bundle: the ``eval`` stage evaluates the bundles instead of the trained models, so a shipped
-            bundle needs no training stage (vision-only base only: ``*_vt`` methods are skipped).
+            bundle needs no training stage; the ``*_vt`` methods steer the visuo-tactile base policy of the
+            ``base_vt`` stage with the bundle's world model, verifiers and plan (skipped without it).
         candidate_episodes / candidate_val_episodes / candidate_seed: the ``candidates`` stage records
             candidate sets with the bundle, validation episodes on seeds ``candidate_seed`` + 0.. and
             training episodes after them (apart from the evaluations' 100000+ and the benchmarks' 200000+).
@@ -713,12 +714,16 @@ class TaskRun:
         for method in self.cfg.methods:
             mode, horizon, variant = METHODS[method]
             if self.cfg.use_bundle:
-                if variant != "base":
-                    logger.warning("skipping %s on %s: bundles hold the vision-only base", method, self.task)
-                    continue
                 require_part(self.bundle(), "use_bundle", "steered-policy bundle", "bundle")
-            elif not self.base_checkpoint(variant).exists():
-                logger.warning("skipping %s on %s: no %s checkpoint", method, self.task, variant)
+            if (variant != "base" or not self.cfg.use_bundle) and not self.base_checkpoint(variant).exists():
+                logger.warning(
+                    "skipping %s on %s: no %s checkpoint at %s (run the '%s' stage)",
+                    method,
+                    self.task,
+                    variant,
+                    self.base_checkpoint(variant),
+                    variant,
+                )
                 continue
             if needed is not None and mode in VISUAL_MODES and horizon < needed[0]:
                 logger.warning(
@@ -761,19 +766,24 @@ class TaskRun:
 
     def eval_command(self, method: str, goal: str, out: Path) -> list[str]:
         mode, horizon, variant = METHODS[method]
-        if self.cfg.use_bundle:
+        if self.cfg.use_bundle and variant == "base":
             policy = [f"--policy.path={self.bundle()}"]
         else:
+            # the trained models; with use_bundle, the bundle's world model, verifiers and plan steering a
+            # base policy trained here (the visuo-tactile one of App. G)
+            bundle = self.bundle() if self.cfg.use_bundle else None
             policy = [
                 "--policy.type=vital_steered",
                 f"--policy.base_policy_path={self.base_checkpoint(variant)}",
-                f"--policy.phase_plan_path={self.phase_plan()}",
+                f"--policy.phase_plan_path={bundle / 'phase_plans.yaml' if bundle else self.phase_plan()}",
             ]
             if mode != "base":
                 policy += [
-                    f"--policy.world_model_path={self.world_model()}",
-                    f"--policy.visual_verifier_path={self.verifier('visual')}",
-                    f"--policy.tactile_verifier_path={self.verifier('tactile')}",
+                    f"--policy.world_model_path={bundle / 'world_model' if bundle else self.world_model()}",
+                    "--policy.visual_verifier_path="
+                    + str(bundle / "visual_verifier" if bundle else self.verifier("visual")),
+                    "--policy.tactile_verifier_path="
+                    + str(bundle / "tactile_verifier" if bundle else self.verifier("tactile")),
                 ]
         if self.cfg.eval_verifier == "latent" and mode != "base":
             latent = require_part(

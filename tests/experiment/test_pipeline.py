@@ -237,6 +237,47 @@ def test_methods_whose_lookahead_the_bundles_latent_head_cannot_read_are_skipped
     assert shipped.lookahead_needed()[0] == 16
 
 
+def test_a_bundle_steers_the_visuo_tactile_base_trained_beside_it(tmp_path, monkeypatch, caplog):
+    bundle = tmp_path / "b" / "wipe"
+    bundle.mkdir(parents=True)
+    (bundle / "config.json").write_text(json.dumps({"type": "vital_steered"}))
+    cfg = ExperimentConfig(
+        root=str(tmp_path), tasks=["wipe"], use_bundle=True, bundle_dir=str(tmp_path / "b")
+    )
+    tr = TaskRun(cfg, "wipe")
+    jobs = []
+    monkeypatch.setattr(tr, "run_parallel", lambda js, workers: jobs.extend(log for _, log in js))
+    cfg.methods = ["base", "vital", "base_vt", "vital_vt"]
+    with caplog.at_level("WARNING"):
+        tr.stage_eval()
+    assert sorted(jobs) == [
+        "eval_base_black.log",
+        "eval_base_orange.log",
+        "eval_vital_black.log",
+        "eval_vital_orange.log",
+    ]
+    assert (
+        "skipping vital_vt on wipe: no base_vt checkpoint" in caplog.text and "'base_vt' stage" in caplog.text
+    )
+
+    tr.base_checkpoint("base_vt").mkdir(parents=True)
+    jobs.clear()
+    tr.stage_eval()
+    assert len(jobs) == 8
+    cmd = tr.eval_command("vital_vt", "orange", tmp_path / "out")
+    assert "--policy.type=vital_steered" in cmd and not any(a.startswith("--policy.path") for a in cmd)
+    for flag, part in [
+        ("base_policy_path", tr.base_checkpoint("base_vt")),
+        ("world_model_path", bundle / "world_model"),
+        ("visual_verifier_path", bundle / "visual_verifier"),
+        ("tactile_verifier_path", bundle / "tactile_verifier"),
+        ("phase_plan_path", bundle / "phase_plans.yaml"),
+    ]:
+        assert f"--policy.{flag}={part}" in cmd
+    assert not any("world_model_path" in a for a in tr.eval_command("base_vt", "orange", tmp_path / "out"))
+    assert f"--policy.path={bundle}" in tr.eval_command("vital", "orange", tmp_path / "out")
+
+
 def test_parallel_stage_commands_all_run_and_the_first_failure_is_raised(tmp_path):
     import sys
 
