@@ -687,21 +687,41 @@ class TaskRun:
     def eval_dir(self, method: str, goal: str) -> Path:
         return self.method_dir(method) / goal
 
+    def steering_parts(self) -> dict[str, str]:
+        """The ``--policy.<field>`` component paths of a steered evaluation, the base policy aside: with
+        ``use_bundle`` the bundle's, as its config names them; else the trained world model, verifiers and
+        the task's phase plan."""
+        if self.cfg.use_bundle:
+            from lerobot_vital.policies.vital_steered.modeling_vital_steered import (
+                PATH_FIELDS,
+                resolve_component_paths,
+            )
+
+            bundle = require_part(self.bundle(), "use_bundle", "steered-policy bundle", "bundle")
+            saved = json.loads((bundle / "config.json").read_text())
+            paths = {f: saved.get(f) for f in PATH_FIELDS if f != "base_policy_path"}
+            return {f: v for f, v in resolve_component_paths(paths, bundle).items() if v}
+        return {
+            "phase_plan_path": str(self.phase_plan()),
+            "world_model_path": str(self.world_model()),
+            "visual_verifier_path": str(self.verifier("visual")),
+            "tactile_verifier_path": str(self.verifier("tactile")),
+        }
+
     def lookahead_needed(self) -> tuple[int, Path] | None:
         """The lookahead (steps) the evaluations' visual verifier reads, and its folder, where it is a
-        latent head on the world model's last chunks (the bundle's, or ``eval_verifier=latent``'s) and no
-        ``eval_args`` entry names another one; None otherwise."""
+        latent head on the world model's last chunks and no ``eval_args`` entry names another verifier;
+        None otherwise."""
         if any(a.startswith("--policy.visual_verifier_path") for a in self.cfg.eval_args):
             return None
-        if not (self.cfg.use_bundle or self.cfg.eval_verifier == "latent"):
+        parts = self.steering_parts()
+        if self.cfg.eval_verifier == "latent":
+            parts["visual_verifier_path"] = str(self.latent_verifier())
+        if "visual_verifier_path" not in parts or "world_model_path" not in parts:
             return None
-        world_model = self.bundle() / "world_model" if self.cfg.use_bundle else self.world_model()
-        verifier = (
-            self.latent_verifier()
-            if self.cfg.eval_verifier == "latent"
-            else self.bundle() / "visual_verifier"
-        )
-        head, wm = maybe_json(verifier / "config.json"), maybe_json(world_model / "config.json")
+        verifier = Path(parts["visual_verifier_path"])
+        head = maybe_json(verifier / "config.json")
+        wm = maybe_json(Path(parts["world_model_path"]) / "config.json")
         if head is None or wm is None or "num_chunks" not in head or "block_size" not in wm:
             return None
         return head["num_chunks"] * wm["block_size"], verifier
@@ -713,9 +733,7 @@ class TaskRun:
         needed = self.lookahead_needed()
         for method in self.cfg.methods:
             mode, horizon, variant = METHODS[method]
-            if self.cfg.use_bundle:
-                require_part(self.bundle(), "use_bundle", "steered-policy bundle", "bundle")
-            if (variant != "base" or not self.cfg.use_bundle) and not self.base_checkpoint(variant).exists():
+            if not self.whole_bundle(variant) and not self.base_checkpoint(variant).exists():
                 logger.warning(
                     "skipping %s on %s: no %s checkpoint at %s (run the '%s' stage)",
                     method,
@@ -764,27 +782,27 @@ class TaskRun:
         if errors:
             raise errors[0]
 
+    def whole_bundle(self, variant: str) -> bool:
+        """Whether an evaluation of a method on ``variant``'s base policy loads the bundle whole (its own,
+        vision-only base)."""
+        return self.cfg.use_bundle and variant == "base"
+
     def eval_command(self, method: str, goal: str, out: Path) -> list[str]:
         mode, horizon, variant = METHODS[method]
-        if self.cfg.use_bundle and variant == "base":
+        if self.whole_bundle(variant):
             policy = [f"--policy.path={self.bundle()}"]
         else:
-            # the trained models; with use_bundle, the bundle's world model, verifiers and plan steering a
-            # base policy trained here (the visuo-tactile one of App. G)
-            bundle = self.bundle() if self.cfg.use_bundle else None
+            # a base policy trained here, steered by the trained models or (use_bundle: the visuo-tactile base
+            # of App. G) by the bundle's
+            parts = self.steering_parts()
             policy = [
                 "--policy.type=vital_steered",
                 f"--policy.base_policy_path={self.base_checkpoint(variant)}",
-                f"--policy.phase_plan_path={bundle / 'phase_plans.yaml' if bundle else self.phase_plan()}",
             ]
+            if plan := parts.pop("phase_plan_path", None):
+                policy.append(f"--policy.phase_plan_path={plan}")
             if mode != "base":
-                policy += [
-                    f"--policy.world_model_path={bundle / 'world_model' if bundle else self.world_model()}",
-                    "--policy.visual_verifier_path="
-                    + str(bundle / "visual_verifier" if bundle else self.verifier("visual")),
-                    "--policy.tactile_verifier_path="
-                    + str(bundle / "tactile_verifier" if bundle else self.verifier("tactile")),
-                ]
+                policy += [f"--policy.{f}={v}" for f, v in parts.items()]
         if self.cfg.eval_verifier == "latent" and mode != "base":
             latent = require_part(
                 self.latent_verifier(),

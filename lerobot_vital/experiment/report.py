@@ -299,7 +299,7 @@ def plot_success(data: dict, path: Path) -> None:
             vals = [success[m][k] for k in SUCCESS_KINDS]
             errs = [success[m][f"{k}_se"] for k in SUCCESS_KINDS]
             colour = colours[i % len(colours)]
-            ax.bar(x, vals, width, yerr=errs, label=m, color=colour, capsize=2)
+            ax.bar(x, vals, width, yerr=errs, color=colour, capsize=2)
         ax.set_xticks([j + 0.4 - width / 2 for j in range(len(SUCCESS_KINDS))], SUCCESS_KINDS)
         ax.set_title(task)
         ax.set_ylim(0, 105)

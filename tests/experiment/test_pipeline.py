@@ -197,14 +197,30 @@ def test_eval_command_of_a_shipped_bundle(tmp_path):
         tr.stage_eval()
 
 
+def _saved_bundle(directory: Path, **part_configs) -> Path:
+    """A steered-policy folder laid out as ``save_pretrained`` writes it: its config names each part by
+    its relative folder, and each part holds ``part_configs[name]`` as its config (the phase plan a file)."""
+    directory.mkdir(parents=True)
+    fields = {"world_model": "world_model_path", "visual_verifier": "visual_verifier_path"}
+    fields["tactile_verifier"] = "tactile_verifier_path"
+    config = {
+        "type": "vital_steered",
+        "phase_plan_path": "phase_plans.yaml",
+        "tactile_world_model_path": None,
+    }
+    (directory / "phase_plans.yaml").write_text("task: wipe\n")
+    for part, field_name in fields.items():
+        (directory / part).mkdir()
+        (directory / part / "config.json").write_text(json.dumps(part_configs.get(part, {})))
+        config[field_name] = part
+    (directory / "config.json").write_text(json.dumps(config))
+    return directory
+
+
 def test_methods_whose_lookahead_the_bundles_latent_head_cannot_read_are_skipped(
     tmp_path, monkeypatch, caplog
 ):
-    bundle = tmp_path / "b" / "wipe"
-    for part, config in (("visual_verifier", {"num_chunks": 2}), ("world_model", {"block_size": 8})):
-        (bundle / part).mkdir(parents=True)
-        (bundle / part / "config.json").write_text(json.dumps(config))
-    (bundle / "config.json").write_text(json.dumps({"type": "vital_steered"}))
+    _saved_bundle(tmp_path / "b" / "wipe", visual_verifier={"num_chunks": 2}, world_model={"block_size": 8})
 
     def evaluated(**kw):
         cfg = ExperimentConfig(
@@ -238,9 +254,7 @@ def test_methods_whose_lookahead_the_bundles_latent_head_cannot_read_are_skipped
 
 
 def test_a_bundle_steers_the_visuo_tactile_base_trained_beside_it(tmp_path, monkeypatch, caplog):
-    bundle = tmp_path / "b" / "wipe"
-    bundle.mkdir(parents=True)
-    (bundle / "config.json").write_text(json.dumps({"type": "vital_steered"}))
+    bundle = _saved_bundle(tmp_path / "b" / "wipe")
     cfg = ExperimentConfig(
         root=str(tmp_path), tasks=["wipe"], use_bundle=True, bundle_dir=str(tmp_path / "b")
     )

@@ -64,6 +64,16 @@ PATH_FIELDS = (
 )
 
 
+def resolve_component_paths(paths: dict[str, str | None], root: str | Path) -> dict[str, str | None]:
+    """A saved steered policy's component paths (``PATH_FIELDS`` values from its config) resolved against its
+    folder ``root``: a relative path that exists there becomes ``root / path``; absolute paths, Hub ids and
+    verifier specs stay as they are."""
+    return {
+        f: str(Path(root) / v) if v and not os.path.isabs(v) and (Path(root) / v).exists() else v
+        for f, v in paths.items()
+    }
+
+
 def load_base_policy(path: str, revision: str | None, device: str | None):
     """Load a LeRobot ``diffusion`` policy, refusing anything else; never downloads backbone weights."""
     from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
@@ -506,11 +516,8 @@ class VitalSteeredPolicy(PreTrainedPolicy):
             root = snapshot_download(repo_id=root, revision=revision)
         if config is None:
             config = PreTrainedConfig.from_pretrained(root)
-        updates = {}
-        for field_name in PATH_FIELDS:
-            value = getattr(config, field_name)
-            if value and not os.path.isabs(value) and (Path(root) / value).exists():
-                updates[field_name] = str(Path(root) / value)
+        saved = {f: getattr(config, f) for f in PATH_FIELDS}
+        updates = {f: v for f, v in resolve_component_paths(saved, root).items() if v != saved[f]}
         config = replace(config, **updates) if updates else config
         config.pretrained_path = Path(root)
         policy = cls(config)
