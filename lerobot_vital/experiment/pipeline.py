@@ -730,6 +730,8 @@ class TaskRun:
         from lerobot_vital.steering.steerer import VISUAL_MODES
 
         jobs: list[tuple[list[str], str]] = []
+        if self.cfg.use_bundle:
+            require_part(self.bundle(), "use_bundle", "steered-policy bundle", "bundle")
         needed = self.lookahead_needed()
         for method in self.cfg.methods:
             mode, horizon, variant = METHODS[method]

@@ -195,6 +195,10 @@ def test_eval_command_of_a_shipped_bundle(tmp_path):
     assert not any(a.startswith(("--policy.type", "--policy.base_policy_path")) for a in cmd)
     with pytest.raises(FileNotFoundError, match="use_bundle: no steered-policy bundle"):
         tr.stage_eval()
+    # also when the evaluations name their own visual verifier (no bundle part is read up front then)
+    tr.cfg.eval_args = ["--policy.visual_verifier_path=/some/frame_verifier"]
+    with pytest.raises(FileNotFoundError, match="use_bundle: no steered-policy bundle"):
+        tr.stage_eval()
 
 
 def _saved_bundle(directory: Path, **part_configs) -> Path:
