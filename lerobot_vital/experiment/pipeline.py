@@ -724,7 +724,9 @@ class TaskRun:
         wm = maybe_json(Path(parts["world_model_path"]) / "config.json")
         if head is None or wm is None or "num_chunks" not in head or "block_size" not in wm:
             return None
-        return head["num_chunks"] * wm["block_size"], verifier
+        from lerobot_vital.policies.vital_steered.modeling_vital_steered import lookahead_reads
+
+        return lookahead_reads(head["num_chunks"], wm["block_size"]), verifier
 
     def stage_eval(self) -> None:
         from lerobot_vital.steering.steerer import VISUAL_MODES

@@ -74,6 +74,13 @@ def resolve_component_paths(paths: dict[str, str | None], root: str | Path) -> d
     }
 
 
+def lookahead_reads(num_chunks: int, block_size: int) -> int:
+    """The lookahead horizon (steps) a latent visual verifier that reads the last ``num_chunks`` imagined
+    chunks needs from a world model of ``block_size``-action blocks: the steered policy refuses a shorter
+    ``lookahead_horizon``, and the experiment pipeline skips methods that imagine less."""
+    return num_chunks * block_size
+
+
 def load_base_policy(path: str, revision: str | None, device: str | None):
     """Load a LeRobot ``diffusion`` policy, refusing anything else; never downloads backbone weights."""
     from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
@@ -253,11 +260,11 @@ class VitalSteeredPolicy(PreTrainedPolicy):
                     "scores mean nothing on these latents: train one on this world model "
                     "(lerobot-vital-train-latent-verifier --policy_path=<a policy with it>)"
                 )
-            chunks = cfg.lookahead_horizon // wm.block_size
-            if self.visual_verifier.num_chunks > chunks:
+            if cfg.lookahead_horizon < lookahead_reads(self.visual_verifier.num_chunks, wm.block_size):
                 raise ValueError(
                     f"policy.visual_verifier_path: the latent verifier reads {self.visual_verifier.num_chunks} "
-                    f"chunks of the lookahead; policy.lookahead_horizon={cfg.lookahead_horizon} imagines {chunks}"
+                    f"chunks of the lookahead; policy.lookahead_horizon={cfg.lookahead_horizon} imagines "
+                    f"{cfg.lookahead_horizon // wm.block_size}"
                 )
         if cfg.needs_tactile_verifier and wm.tactile_key is None:
             raise ValueError(f"policy.mode={cfg.mode!r} needs a world model with a tactile stream")
