@@ -708,6 +708,22 @@ class TaskRun:
             "tactile_verifier_path": str(self.verifier("tactile")),
         }
 
+    def bundle_settings(self) -> list[str]:
+        """With ``use_bundle``, the bundle's steering settings (``edit_steps``, ``guidance_scale``, ...) as
+        ``--policy.<field>`` arguments, for a base policy steered with its parts as the bundle steers its
+        own; the method's mode, lookahead and candidates stay the pipeline's, and ``eval_args`` come after."""
+        if not self.cfg.use_bundle:
+            return []
+        from lerobot_vital.policies.vital_steered.configuration_vital_steered import steering_settings
+
+        saved = json.loads((self.bundle() / "config.json").read_text())
+        settings = steering_settings(saved)
+        return [
+            f"--policy.{f}={str(v).lower() if isinstance(v, bool) else v}"
+            for f, v in settings.items()
+            if f not in ("mode", "lookahead_horizon", "num_candidates")
+        ]
+
     def lookahead_needed(self) -> tuple[int, Path] | None:
         """The lookahead (steps) the evaluations' visual verifier reads, and its folder, where it is a
         latent head on the world model's last chunks and no ``eval_args`` entry names another verifier;
@@ -807,6 +823,7 @@ class TaskRun:
                 policy.append(f"--policy.phase_plan_path={plan}")
             if mode != "base":
                 policy += [f"--policy.{f}={v}" for f, v in parts.items()]
+                policy += self.bundle_settings()
         if self.cfg.eval_verifier == "latent" and mode != "base":
             latent = require_part(
                 self.latent_verifier(),

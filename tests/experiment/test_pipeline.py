@@ -201,9 +201,10 @@ def test_eval_command_of_a_shipped_bundle(tmp_path):
         tr.stage_eval()
 
 
-def _saved_bundle(directory: Path, **part_configs) -> Path:
+def _saved_bundle(directory: Path, settings: dict | None = None, **part_configs) -> Path:
     """A steered-policy folder laid out as ``save_pretrained`` writes it: its config names each part by
-    its relative folder, and each part holds ``part_configs[name]`` as its config (the phase plan a file)."""
+    its relative folder and holds the steering ``settings``, and each part holds ``part_configs[name]`` as
+    its config (the phase plan a file)."""
     directory.mkdir(parents=True)
     fields = {"world_model": "world_model_path", "visual_verifier": "visual_verifier_path"}
     fields["tactile_verifier"] = "tactile_verifier_path"
@@ -211,6 +212,7 @@ def _saved_bundle(directory: Path, **part_configs) -> Path:
         "type": "vital_steered",
         "phase_plan_path": "phase_plans.yaml",
         "tactile_world_model_path": None,
+        **(settings or {}),
     }
     (directory / "phase_plans.yaml").write_text("task: wipe\n")
     for part, field_name in fields.items():
@@ -258,7 +260,10 @@ def test_methods_whose_lookahead_the_bundles_latent_head_cannot_read_are_skipped
 
 
 def test_a_bundle_steers_the_visuo_tactile_base_trained_beside_it(tmp_path, monkeypatch, caplog):
-    bundle = _saved_bundle(tmp_path / "b" / "wipe")
+    settings = {"mode": "vital", "num_candidates": 4, "guidance_scale": 5.0, "edit_steps": 2, "seed": None}
+    bundle = _saved_bundle(
+        tmp_path / "b" / "wipe", {**settings, "min_visual_spread": 0.1, "lookahead_draws": 2}
+    )
     cfg = ExperimentConfig(
         root=str(tmp_path), tasks=["wipe"], use_bundle=True, bundle_dir=str(tmp_path / "b")
     )
@@ -292,6 +297,12 @@ def test_a_bundle_steers_the_visuo_tactile_base_trained_beside_it(tmp_path, monk
         ("phase_plan_path", bundle / "phase_plans.yaml"),
     ]:
         assert f"--policy.{flag}={part}" in cmd
+    # steered as the bundle steers its own base policy, the method's mode and the experiment's candidates aside
+    flags = [a.split("=")[0].removeprefix("--policy.") for a in cmd]
+    assert "seed" not in flags and flags.count("mode") == flags.count("num_candidates") == 1
+    for setting in ["edit_steps=2", "guidance_scale=5.0", "min_visual_spread=0.1", "lookahead_draws=2"]:
+        assert f"--policy.{setting}" in cmd
+    assert f"--policy.num_candidates={cfg.num_candidates}" in cmd
     assert not any("world_model_path" in a for a in tr.eval_command("base_vt", "orange", tmp_path / "out"))
     assert f"--policy.path={bundle}" in tr.eval_command("vital", "orange", tmp_path / "out")
 

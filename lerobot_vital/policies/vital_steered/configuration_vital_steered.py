@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.configs.types import NormalizationMode
@@ -201,3 +201,16 @@ class VitalSteeredConfig(PreTrainedConfig):
     @property
     def reward_delta_indices(self) -> None:
         return None
+
+
+def steering_settings(saved: dict) -> dict[str, bool | int | float | str]:
+    """The steering settings in a saved steered-policy config (``saved``, its ``config.json``): the scalar
+    fields this config adds to LeRobot's ``PreTrainedConfig``, component paths and revisions aside
+    (``mode``, ``edit_steps``, ``guidance_scale``, ...), those ``saved`` gives a value."""
+    lerobots = {f.name for f in fields(PreTrainedConfig)}
+    names = [
+        f.name
+        for f in fields(VitalSteeredConfig)
+        if f.name not in lerobots and not f.name.endswith(("_path", "_revision"))
+    ]
+    return {n: saved[n] for n in names if isinstance(saved.get(n), (bool, int, float, str))}
