@@ -119,7 +119,8 @@ class ExperimentConfig:
             --eval_name=eval_k8``) is evaluated beside the main run instead of over it.
         use_bundle: the ``eval`` stage evaluates the bundles instead of the trained models, so a shipped
             bundle needs no training stage; the ``*_vt`` methods steer the visuo-tactile base policy of the
-            ``base_vt`` stage with the bundle's world model, verifiers and plan (skipped without it).
+            ``base_vt`` stage with the bundle's world model, verifiers, plan and steering settings (skipped
+            without it).
         candidate_episodes / candidate_val_episodes / candidate_seed: the ``candidates`` stage records
             candidate sets with the bundle, validation episodes on seeds ``candidate_seed`` + 0.. and
             training episodes after them (apart from the evaluations' 100000+ and the benchmarks' 200000+).
