@@ -688,6 +688,11 @@ class TaskRun:
     def eval_dir(self, method: str, goal: str) -> Path:
         return self.method_dir(method) / goal
 
+    def bundle_config(self) -> dict:
+        """The bundle's saved steered-policy config (``config.json``), refused by name when it is missing."""
+        bundle = require_part(self.bundle(), "use_bundle", "steered-policy bundle", "bundle")
+        return json.loads((bundle / "config.json").read_text())
+
     def steering_parts(self) -> dict[str, str]:
         """The ``--policy.<field>`` component paths of a steered evaluation, the base policy aside: with
         ``use_bundle`` the bundle's, as its config names them; else the trained world model, verifiers and
@@ -698,10 +703,9 @@ class TaskRun:
                 resolve_component_paths,
             )
 
-            bundle = require_part(self.bundle(), "use_bundle", "steered-policy bundle", "bundle")
-            saved = json.loads((bundle / "config.json").read_text())
+            saved = self.bundle_config()
             paths = {f: saved.get(f) for f in PATH_FIELDS if f != "base_policy_path"}
-            return {f: v for f, v in resolve_component_paths(paths, bundle).items() if v}
+            return {f: v for f, v in resolve_component_paths(paths, self.bundle()).items() if v}
         return {
             "phase_plan_path": str(self.phase_plan()),
             "world_model_path": str(self.world_model()),
@@ -717,8 +721,7 @@ class TaskRun:
             return []
         from lerobot_vital.policies.vital_steered.configuration_vital_steered import steering_settings
 
-        saved = json.loads((self.bundle() / "config.json").read_text())
-        settings = steering_settings(saved)
+        settings = steering_settings(self.bundle_config())
         return [
             f"--policy.{f}={str(v).lower() if isinstance(v, bool) else v}"
             for f, v in settings.items()
