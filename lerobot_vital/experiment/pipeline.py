@@ -117,6 +117,10 @@ class ExperimentConfig:
         eval_args / eval_name: extra ``lerobot-eval`` arguments for every evaluation, and the folder under
             ``<root>/<task>`` its results go to, so a variant (``--eval_args='[--policy.edit_steps=8]'
             --eval_name=eval_k8``) is evaluated beside the main run instead of over it.
+        eval_checkpoint: the saved step of the base policies trained here that the ``eval`` stage steers
+            (0: the last; 6000: ``checkpoints/006000``, so an earlier checkpoint is evaluated while the
+            training goes on). Its evaluations go to ``<eval_name>_<step>`` (``eval_006000``), never taken
+            for those of another checkpoint. A bundle's own base policy (``use_bundle``) is the bundle's.
         use_bundle: the ``eval`` stage evaluates the bundles instead of the trained models, so a shipped
             bundle needs no training stage; the ``*_vt`` methods steer the visuo-tactile base policy of the
             ``base_vt`` stage with the bundle's world model, verifiers, plan and steering settings (skipped
@@ -179,6 +183,7 @@ class ExperimentConfig:
     verifier_args: list[str] = field(default_factory=list)
     eval_args: list[str] = field(default_factory=list)
     eval_name: str = "eval"
+    eval_checkpoint: int = 0
     push_to_hub: bool = False
     hub_namespace: str | None = None
     bundle_dir: str = ""
@@ -212,6 +217,10 @@ class ExperimentConfig:
         for m in self.methods:
             if m not in METHODS:
                 raise ValueError(f"methods: unknown method {m!r}; expected some of {list(METHODS)}")
+        if self.eval_checkpoint < 0:
+            raise ValueError(
+                f"eval_checkpoint must be 0 (the last) or a saved step, got {self.eval_checkpoint}"
+            )
         if self.push_to_hub and not self.hub_namespace:
             raise ValueError("push_to_hub=true needs hub_namespace")
 
@@ -278,6 +287,20 @@ class TaskRun:
 
     def base_checkpoint(self, variant: str = "base") -> Path:
         return self.base_dir(variant) / "checkpoints" / "last" / "pretrained_model"
+
+    def eval_checkpoint(self, variant: str = "base") -> Path:
+        """The checkpoint of ``variant``'s base policy the ``eval`` stage steers (``eval_checkpoint``)."""
+        if not self.cfg.eval_checkpoint:
+            return self.base_checkpoint(variant)
+        saved = self.base_dir(variant) / "checkpoints"
+        path = saved / f"{self.cfg.eval_checkpoint:06d}" / "pretrained_model"
+        if not path.is_dir():
+            steps = sorted(int(d.name) for d in saved.glob("[0-9]*") if d.name.isdigit())
+            raise FileNotFoundError(
+                f"eval_checkpoint={self.cfg.eval_checkpoint}: no {variant} checkpoint at {path} "
+                f"(saved steps: {steps or 'none'})"
+            )
+        return path
 
     def world_model(self, name: str = "joint") -> Path:
         return self.world_models / name / "pretrained_model"
@@ -683,7 +706,8 @@ class TaskRun:
 
     def method_dir(self, method: str) -> Path:
         """Evaluations of one method, one folder per goal (``<root>/<task>/<eval_name>/<method>``)."""
-        return self.dir / self.cfg.eval_name / method
+        step = self.cfg.eval_checkpoint
+        return self.dir / (f"{self.cfg.eval_name}_{step:06d}" if step else self.cfg.eval_name) / method
 
     def eval_dir(self, method: str, goal: str) -> Path:
         return self.method_dir(method) / goal
@@ -758,6 +782,7 @@ class TaskRun:
         for method in self.cfg.methods:
             mode, horizon, variant = METHODS[method]
             if not self.whole_bundle(variant) and not self.base_checkpoint(variant).exists():
+                # nothing trained yet: the method waits for its stage (a missing eval_checkpoint is an error)
                 logger.warning(
                     "skipping %s on %s: no %s checkpoint at %s (run the '%s' stage)",
                     method,
@@ -821,7 +846,7 @@ class TaskRun:
             parts = self.steering_parts()
             policy = [
                 "--policy.type=vital_steered",
-                f"--policy.base_policy_path={self.base_checkpoint(variant)}",
+                f"--policy.base_policy_path={self.eval_checkpoint(variant)}",
             ]
             if plan := parts.pop("phase_plan_path", None):
                 policy.append(f"--policy.phase_plan_path={plan}")

@@ -316,6 +316,7 @@ def write_report(cfg: ExperimentConfig, machine: str | None = None) -> dict:
 
     data = collect(cfg)
     data["machine"] = machine or f"{platform.machine()} CPU, device={cfg.device}"
+    data["eval_checkpoint"] = cfg.eval_checkpoint or "last"
     results = Path(cfg.results_dir)
     results.mkdir(parents=True, exist_ok=True)
     data["videos"] = copy_videos(cfg, results)
@@ -326,6 +327,8 @@ def write_report(cfg: ExperimentConfig, machine: str | None = None) -> dict:
         f"Machine: {data['machine']}",
         "",
     ]
+    if cfg.eval_checkpoint:
+        md += [f"Base policies trained here evaluated at step {cfg.eval_checkpoint} (`eval_checkpoint`).", ""]
     if any(d["success"] for d in data["tasks"].values()):
         md += ["## Success (%, ± binomial s.e.)", ""] + _success_table(data)
         md += ["", "## Runtime per steering step (median ms)", ""] + _runtime_table(data)

@@ -307,6 +307,38 @@ def test_a_bundle_steers_the_visuo_tactile_base_trained_beside_it(tmp_path, monk
     assert f"--policy.path={bundle}" in tr.eval_command("vital", "orange", tmp_path / "out")
 
 
+def test_an_earlier_checkpoint_is_evaluated_in_its_own_folder_while_training_goes_on(tmp_path):
+    bundle = _saved_bundle(tmp_path / "b" / "wipe")
+    cfg = ExperimentConfig(
+        root=str(tmp_path),
+        tasks=["wipe"],
+        use_bundle=True,
+        bundle_dir=str(tmp_path / "b"),
+        eval_checkpoint=6000,
+    )
+    tr = TaskRun(cfg, "wipe")
+    saved = tr.base_dir("base_vt") / "checkpoints"
+    for step in ["006000", "006250"]:
+        (saved / step / "pretrained_model").mkdir(parents=True)
+    (saved / "last").symlink_to("006250")
+    cmd = tr.eval_command("vital_vt", "orange", tmp_path / "out")
+    assert f"--policy.base_policy_path={saved / '006000' / 'pretrained_model'}" in cmd
+    assert tr.eval_dir("vital_vt", "orange") == tmp_path / "wipe" / "eval_006000" / "vital_vt" / "orange"
+    assert f"--policy.path={bundle}" in tr.eval_command(
+        "vital", "orange", tmp_path / "out"
+    )  # the bundle's own
+    cfg.eval_checkpoint = 0
+    assert f"--policy.base_policy_path={tr.base_checkpoint('base_vt')}" in tr.eval_command(
+        "vital_vt", "orange", tmp_path / "out"
+    )
+    assert tr.eval_dir("vital_vt", "orange") == tmp_path / "wipe" / "eval" / "vital_vt" / "orange"
+    cfg.eval_checkpoint = 5000
+    with pytest.raises(FileNotFoundError, match=r"eval_checkpoint=5000.*saved steps: \[6000, 6250\]"):
+        tr.eval_command("base_vt", "orange", tmp_path / "out")
+    with pytest.raises(ValueError, match="eval_checkpoint"):
+        ExperimentConfig(eval_checkpoint=-1)
+
+
 def test_parallel_stage_commands_all_run_and_the_first_failure_is_raised(tmp_path):
     import sys
 
