@@ -34,7 +34,8 @@ class VitalSimEnvConfig(EnvConfig):
         fps: control rate (Hz); fixed by the simulator's 25 Hz control loop.
         render_mode: `rgb_array` (front | wrist | tactile side by side, for lerobot-eval videos).
         episode_log: JSON-lines file that receives one record per finished episode (seed, goal, visual /
-            contact / overall success, progress), since lerobot-eval's `eval_info.json` keeps only success.
+            contact / overall success, progress, and progress (wiping: erased share) every 10 steps and at
+            the last), since lerobot-eval's `eval_info.json` keeps only success.
     """
 
     task: str = "wipe"

@@ -44,6 +44,7 @@ WORKSPACE_LOW = np.array([-0.30, -0.30, 0.0])
 WORKSPACE_HIGH = np.array([0.40, 0.30, 0.35])
 WIPE_CLOSED = 0.006  # m: binary-gripper finger target when closed (~13 N grip on the eraser)
 FORCE_SAMPLES = 4  # contact-force samples per control step (the substeps are split into this many chunks)
+TRACE_EVERY = 10  # steps between the episode log's progress (and erased) samples
 
 
 class VitalSimEnv(gym.Env):
@@ -157,6 +158,7 @@ class VitalSimEnv(gym.Env):
         self.task_logic.update(self.contact)
         self._step = 0
         self._grasped_steps, self._state_steps = 0, collections.Counter()
+        self._trace: dict[str, list[float]] = collections.defaultdict(list)
         obs = self._observe()
         return obs, self._info(self.task_logic.evaluate(self.contact))
 
@@ -182,6 +184,10 @@ class VitalSimEnv(gym.Env):
         info = self._info(result)
         terminated = bool(info["is_success"])
         truncated = self._step >= self._max_episode_steps
+        if self._step % TRACE_EVERY == 0 or terminated or truncated:
+            for key in ("progress", "erased"):
+                if key in info:
+                    self._trace[key].append(round(float(info[key]), 4))
         reward = float(info["is_success"])
         if (terminated or truncated) and self.episode_log and not self._logged:
             self._log_episode(info)
@@ -201,6 +207,9 @@ class VitalSimEnv(gym.Env):
             # where an episode fails: did it hold the object, and how long in each contact state
             "grasped_steps": self._grasped_steps,
             "contact_state_steps": dict(sorted(self._state_steps.items())),
+            # how it got there: every TRACE_EVERY steps and at the last (a stall, or time running out)
+            "trace_every": TRACE_EVERY,
+            **{f"{k}_trace": v for k, v in self._trace.items()},
         }
         with open(self.episode_log, "a") as f:
             f.write(json.dumps(record) + "\n")

@@ -111,7 +111,21 @@ def method_success(tr: TaskRun, method: str) -> dict | None:
         if all("steps" in e for e in episodes):  # held for at least half of the episode's steps
             k = sum(2 * e["grasped_steps"] >= e["steps"] for e in episodes)
             row["held"], row["held_se"] = 100.0 * k / n, binomial_se(k, n)
+    for key in ("progress", "erased"):
+        if (by_step := mean_by_step(episodes, key)) is not None:
+            row[f"{key}_by_step"] = by_step
     return row
+
+
+def mean_by_step(episodes: list[dict], key: str) -> dict[str, float] | None:
+    """Mean ``key`` (%) by step, from the episode logs' ``<key>_trace`` (one sample every ``trace_every``
+    steps and one at the last): an episode that ended early keeps its last value. None without traces."""
+    traces = [e.get(f"{key}_trace") for e in episodes]
+    if not traces or any(not t for t in traces):
+        return None
+    every, longest = episodes[0]["trace_every"], max(len(t) for t in traces)
+    padded = [t + [t[-1]] * (longest - len(t)) for t in traces]
+    return {str(every * (i + 1)): 100.0 * sum(t[i] for t in padded) / len(padded) for i in range(longest)}
 
 
 def evaluated(tr: TaskRun, method: str) -> bool:

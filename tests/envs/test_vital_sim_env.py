@@ -252,6 +252,7 @@ def test_episode_log_records_each_outcome_once(tmp_path):
     assert rows[-1]["visual_success"] == info["visual_success"]
     assert rows[-1]["contact_success"] == info["contact_success"]
     assert rows[0]["grasped_steps"] == 0 and rows[0]["contact_state_steps"] == {"no_contact": 12}
+    assert len(rows[0]["progress_trace"]) == len(rows[0]["erased_trace"]) == 2  # steps 10 and 12
 
 
 def test_episode_log_counts_grasp_and_contact_states_of_an_expert_wipe(tmp_path):
@@ -273,6 +274,10 @@ def test_episode_log_counts_grasp_and_contact_states_of_an_expert_wipe(tmp_path)
         row["contact_state_steps"].get("firm", 0) > 0
         and sum(row["contact_state_steps"].values()) == row["steps"]
     )
+    erased = row["erased_trace"]
+    assert len(erased) == -(-row["steps"] // row["trace_every"]) and erased[-1] == round(row["erased"], 4)
+    assert erased == sorted(erased) and erased[0] == 0.0 < erased[-1]  # marks stay erased
+    assert row["progress_trace"][-1] == round(row["progress"], 4)
 
 
 def test_pipette_transfer_stage_passes_the_phase_threshold_before_the_squeeze(envs):

@@ -10,6 +10,7 @@ from lerobot_vital.experiment.pipeline import METHODS, ExperimentConfig, TaskRun
 from lerobot_vital.experiment.report import (
     binomial_se,
     eval_episodes,
+    mean_by_step,
     method_edit_shift,
     method_runtime,
     method_success,
@@ -150,6 +151,7 @@ def test_report_aggregates_episode_logs_and_traces(tmp_path):
     assert row["progress"] == pytest.approx(31.25)  # mean final progress, %
     assert row["erased"] == pytest.approx(15.625)  # mean share of the goal's marks erased, %
     assert row["grasped"] == 75.0  # episodes that held the object for at least one step
+    assert "erased_by_step" not in row  # logs written before the traces
     assert row["held"] == 50.0  # ... and for at least half of their steps (3 of 4 yes, 3 of 8 no)
     assert row["overall_se"] == pytest.approx(binomial_se(4, 8)) == pytest.approx(17.68, abs=0.01)
     assert method_runtime(tr, "vital")["total"] == 20.0
@@ -305,6 +307,16 @@ def test_a_bundle_steers_the_visuo_tactile_base_trained_beside_it(tmp_path, monk
     assert f"--policy.num_candidates={cfg.num_candidates}" in cmd
     assert not any("world_model_path" in a for a in tr.eval_command("base_vt", "orange", tmp_path / "out"))
     assert f"--policy.path={bundle}" in tr.eval_command("vital", "orange", tmp_path / "out")
+
+
+def test_mean_by_step_keeps_the_last_value_of_an_episode_that_ended_early():
+    episodes = [
+        {"trace_every": 10, "erased_trace": [0.0, 0.5, 1.0]},  # a success at step 30
+        {"trace_every": 10, "erased_trace": [0.0, 0.1, 0.2, 0.4]},
+    ]
+    assert mean_by_step(episodes, "erased") == pytest.approx({"10": 0.0, "20": 30.0, "30": 60.0, "40": 70.0})
+    assert mean_by_step([*episodes, {"erased": 0.3}], "erased") is None
+    assert mean_by_step(episodes, "progress") is None
 
 
 def test_an_earlier_checkpoint_is_evaluated_in_its_own_folder_while_training_goes_on(tmp_path):
