@@ -322,11 +322,7 @@ def test_mean_by_step_keeps_the_last_value_of_an_episode_that_ended_early():
 def test_an_earlier_checkpoint_is_evaluated_in_its_own_folder_while_training_goes_on(tmp_path):
     bundle = _saved_bundle(tmp_path / "b" / "wipe")
     cfg = ExperimentConfig(
-        root=str(tmp_path),
-        tasks=["wipe"],
-        use_bundle=True,
-        bundle_dir=str(tmp_path / "b"),
-        eval_checkpoint=6000,
+        root=str(tmp_path), use_bundle=True, bundle_dir=str(bundle.parent), eval_checkpoint=6000
     )
     tr = TaskRun(cfg, "wipe")
     saved = tr.base_dir("base_vt") / "checkpoints"
