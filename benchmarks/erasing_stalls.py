@@ -13,13 +13,19 @@ below: lifted). The summary covers the failed episodes that grasped the eraser.
 from __future__ import annotations
 
 import argparse
-import statistics
 from pathlib import Path
 
 
 def main() -> None:
-    from lerobot_vital.experiment.diagnostics import cell, print_markdown_table, write_json
-    from lerobot_vital.experiment.report import episode_steering, erasing_stall, mean_by_step, read_jsonl
+    from lerobot_vital.experiment.diagnostics import (
+        cell,
+        episode_steering,
+        erasing_stall,
+        print_markdown_table,
+        summarise_stalls,
+        write_json,
+    )
+    from lerobot_vital.experiment.report import eval_episodes, mean_by_step, read_jsonl
 
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -33,19 +39,20 @@ def main() -> None:
 
     rows, logged = [], []
     for folder in args.eval:
-        logs = sorted((Path(folder) / args.method).glob("*.episodes.jsonl"))
-        if not logs:
-            raise FileNotFoundError(f"{Path(folder) / args.method}: no <goal>.episodes.jsonl")
-        for log in logs:
-            episodes = read_jsonl(log)
+        by_goal: dict[str, list[dict]] = {}
+        for (goal, _), e in eval_episodes(folder, args.method).items():  # in each goal's log order
+            by_goal.setdefault(goal, []).append(e)
+        for goal, episodes in by_goal.items():
+            trace = Path(folder) / args.method / f"{goal}.trace.jsonl"
             if any("erased_trace" not in e for e in episodes):
                 raise ValueError(
-                    f"{log}: episodes without erased_trace (a wiping log from before the traces?)"
+                    f"{Path(folder) / args.method / f'{goal}.episodes.jsonl'}: episodes without erased_trace "
+                    "(a wiping log from before the traces?)"
                 )
-            steering = episode_steering(read_jsonl(Path(str(log).replace(".episodes.", ".trace."))))
+            steering = episode_steering(read_jsonl(trace))
             if len(steering) != len(episodes):
                 raise ValueError(
-                    f"{log}: {len(episodes)} episodes but {len(steering)} in its trace (run with batch_size 1?)"
+                    f"{trace}: {len(steering)} episodes of steering for {len(episodes)} logged (batch_size 1?)"
                 )
             rows += [erasing_stall(e, t) for e, t in zip(episodes, steering, strict=True)]
             logged += episodes
@@ -71,27 +78,10 @@ def main() -> None:
             for r in rows
         ],
     )
-    failed = [r for r in rows if not r["is_success"] and r["grasped_steps"]]
-    summary = {"episodes": len(rows), "failed_grasped": len(failed)}
+    summary = summarise_stalls(rows)
     by_step = mean_by_step(logged, "erased")  # every episode, a completed one kept at its last value
-    if failed:
-
-        def mean(key):
-            values = [r[key] for r in failed if r[key] is not None]
-            return statistics.fmean(values) if values else None
-
-        summary |= {
-            "median_stall_step": statistics.median(r["stall_step"] for r in failed),
-            "median_steps_after_stall": statistics.median(r["steps_after_stall"] for r in failed),
-            **{f"mean_{k}": mean(k) for k in ("erased", "progress", "chosen_score", "score_spread")},
-            "on_board_after_stall": sum((r["tactile_reward"] or 0) > 0 for r in failed),
-            "lifted_after_stall": sum((r["tactile_reward"] or 0) < 0 for r in failed),
-            "median_no_contact_steps": statistics.median(r["no_contact_steps"] for r in failed),
-        }
-    done = [r["no_contact_steps"] for r in rows if r["is_success"]]
-    if done:
-        summary["median_no_contact_steps_completed"] = statistics.median(done)
-    print("\nmean erased by step (%): " + ", ".join(f"{k}: {v:.1f}" for k, v in by_step.items()))
+    if by_step:
+        print("\nmean erased by step (%): " + ", ".join(f"{k}: {v:.1f}" for k, v in by_step.items()))
     print(", ".join(f"{k}: {cell(v, '.2f') if isinstance(v, float) else v}" for k, v in summary.items()))
     if args.output:
         results = {"eval": args.eval, "method": args.method, "summary": summary, "erased_by_step": by_step}

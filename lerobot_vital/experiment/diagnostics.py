@@ -896,6 +896,73 @@ def _median(values) -> float | None:
     return statistics.median(values) if values else None
 
 
+def _mean(values) -> float | None:
+    """Mean of the values that are not None, or None if there are none."""
+    values = [v for v in values if v is not None]
+    return statistics.fmean(values) if values else None
+
+
+def episode_steering(records: list[dict]) -> list[list[dict]]:
+    """One goal's steering trace (``<goal>.trace.jsonl`` of a ``--eval.batch_size=1`` run) split into its
+    episodes, in the order the episode log lists them: each episode's steering starts again at step 0."""
+    episodes: list[list[dict]] = []
+    for r in records:
+        if r["step"] == 0 or not episodes:
+            episodes.append([])
+        episodes[-1].append(r)
+    return episodes
+
+
+def erasing_stall(episode: dict, steering: list[dict]) -> dict:
+    """Where a wiping episode's erasing stopped (from its log's ``erased_trace``) and what the steering saw
+    from then on: the visual score of the chosen candidate and the candidates' spread, and the tactile
+    reward of the edited chunk (above 0 on the board, below it lifted)."""
+    trace, every = episode["erased_trace"], episode["trace_every"]
+    gains = [i for i in range(len(trace)) if trace[i] > (trace[i - 1] if i else 0.0)]
+    stall = min(every * (gains[-1] + 1), episode["steps"]) if gains else 0
+    after = [r for r in steering if r["step"] >= stall]
+    return {
+        "goal": episode.get("goal"),
+        "seed": episode["seed"],
+        "is_success": bool(episode["is_success"]),
+        "erased": float(episode["erased"]),
+        "progress": float(episode["progress"]),
+        "grasped_steps": episode.get("grasped_steps"),
+        "no_contact_steps": episode.get("contact_state_steps", {}).get("no_contact", 0),
+        "stall_step": stall,
+        "steps_after_stall": episode["steps"] - stall,
+        "steering_steps_after": len(after),
+        "chosen_score": _mean(r.get("visual_reward") for r in after),
+        "score_spread": _mean(
+            max(r["visual_scores"]) - min(r["visual_scores"]) for r in after if r.get("visual_scores")
+        ),
+        "tactile_reward": _mean((r.get("edit_rewards") or [None])[-1] for r in after),
+    }
+
+
+def summarise_stalls(rows: list[dict]) -> dict:
+    """Over the failed episodes that grasped (rows of :func:`erasing_stall`): where the erasing stopped, what
+    the steering saw after, and how long they spent out of contact against the completed ones."""
+    failed = [r for r in rows if not r["is_success"] and r["grasped_steps"]]
+    summary = {"episodes": len(rows), "failed_grasped": len(failed)}
+    if failed:
+        summary |= {
+            "median_stall_step": statistics.median(r["stall_step"] for r in failed),
+            "median_steps_after_stall": statistics.median(r["steps_after_stall"] for r in failed),
+            **{
+                f"mean_{k}": _mean(r[k] for r in failed)
+                for k in ("erased", "progress", "chosen_score", "score_spread")
+            },
+            "on_board_after_stall": sum((r["tactile_reward"] or 0) > 0 for r in failed),
+            "lifted_after_stall": sum((r["tactile_reward"] or 0) < 0 for r in failed),
+            "median_no_contact_steps": statistics.median(r["no_contact_steps"] for r in failed),
+        }
+    done = [r["no_contact_steps"] for r in rows if r["is_success"]]
+    if done:
+        summary["median_no_contact_steps_completed"] = statistics.median(done)
+    return summary
+
+
 def summarise_reach(episodes: list[dict]) -> dict:
     """Grasp share and median approach; ``rho_offset_closest``: rank correlation of how far each object
     started from the episodes' mean start and how close the gripper came (near +1: the policy goes to

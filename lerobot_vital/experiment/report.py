@@ -128,49 +128,6 @@ def mean_by_step(episodes: list[dict], key: str) -> dict[str, float] | None:
     return {str(every * (i + 1)): 100.0 * sum(t[i] for t in padded) / len(padded) for i in range(longest)}
 
 
-def episode_steering(records: list[dict]) -> list[list[dict]]:
-    """One goal's steering trace (``<goal>.trace.jsonl`` of a ``--eval.batch_size=1`` run) split into its
-    episodes, in the order the episode log lists them: each episode's steering starts again at step 0."""
-    episodes: list[list[dict]] = []
-    for r in records:
-        if r["step"] == 0 or not episodes:
-            episodes.append([])
-        episodes[-1].append(r)
-    return episodes
-
-
-def erasing_stall(episode: dict, steering: list[dict]) -> dict:
-    """Where a wiping episode's erasing stopped (from its log's ``erased_trace``) and what the steering saw
-    from then on: the visual score of the chosen candidate and the candidates' spread, and the tactile
-    reward of the edited chunk (above 0 on the board, below it lifted)."""
-    trace, every = episode["erased_trace"], episode["trace_every"]
-    gains = [i for i in range(len(trace)) if trace[i] > (trace[i - 1] if i else 0.0)]
-    stall = min(every * (gains[-1] + 1), episode["steps"]) if gains else 0
-    after = [r for r in steering if r["step"] >= stall]
-
-    def mean(values):
-        values = [v for v in values if v is not None]
-        return sum(values) / len(values) if values else None
-
-    return {
-        "goal": episode.get("goal"),
-        "seed": episode["seed"],
-        "is_success": bool(episode["is_success"]),
-        "erased": float(episode["erased"]),
-        "progress": float(episode["progress"]),
-        "grasped_steps": episode.get("grasped_steps"),
-        "no_contact_steps": episode.get("contact_state_steps", {}).get("no_contact", 0),
-        "stall_step": stall,
-        "steps_after_stall": episode["steps"] - stall,
-        "steering_steps_after": len(after),
-        "chosen_score": mean(r.get("visual_reward") for r in after),
-        "score_spread": mean(
-            max(r["visual_scores"]) - min(r["visual_scores"]) for r in after if r.get("visual_scores")
-        ),
-        "tactile_reward": mean((r.get("edit_rewards") or [None])[-1] for r in after),
-    }
-
-
 def evaluated(tr: TaskRun, method: str) -> bool:
     """Whether every goal of ``method`` finished its lerobot-eval run (an interrupted one is left out)."""
     return all((tr.eval_dir(method, goal) / "eval_info.json").is_file() for goal in GOALS[tr.task])

@@ -11,7 +11,10 @@ from lerobot_vital.experiment.diagnostics import (
     add_common_arguments,
     append_episodes,
     component_overrides,
+    episode_steering,
+    erasing_stall,
     load_seed_runs,
+    summarise_stalls,
 )
 from lerobot_vital.steering.interfaces import STATE_KEY
 
@@ -105,3 +108,39 @@ def test_saved_runs_merge_in_seed_order_with_their_steps_renumbered(tmp_path):
     (tmp_path / "bad.json").write_text(json.dumps({"episodes": []}))
     with pytest.raises(ValueError, match="bad.json"):
         load_seed_runs([str(tmp_path / "bad.json")])
+
+
+def test_erasing_stall_finds_the_last_gain_and_reads_the_steering_after_it():
+    def steer(step, scores, tactile):
+        return {
+            "step": step,
+            "visual_reward": max(scores),
+            "visual_scores": scores,
+            "edit_rewards": [0.0, tactile],
+        }
+
+    trace = [
+        steer(0, [0.1, 0.3], 0.2),
+        steer(8, [0.2, 0.4], 0.3),
+        steer(16, [0.8, 0.9], -0.2),
+        steer(24, [0.7, 0.7], -0.4),
+    ]
+    trace += [steer(0, [0.5, 0.6], 0.1)]  # the next episode
+    first, second = episode_steering(trace)
+    assert [r["step"] for r in first] == [0, 8, 16, 24] and len(second) == 1
+    episode = {"seed": 7, "steps": 40, "is_success": False, "erased": 0.5, "progress": 0.6, "trace_every": 10}
+    row = erasing_stall({**episode, "erased_trace": [0.5, 0.5, 0.5, 0.5]}, first)  # all by step 10
+    assert row["stall_step"] == 10 and row["steps_after_stall"] == 30 and row["steering_steps_after"] == 2
+    assert row["chosen_score"] == pytest.approx(0.8) and row["score_spread"] == pytest.approx(0.05)
+    assert row["tactile_reward"] == pytest.approx(-0.3)  # the edited chunk's: lifted
+    never = erasing_stall({**episode, "erased_trace": [0.0] * 4}, first)
+    assert never["stall_step"] == 0 and never["steering_steps_after"] == 4
+    done = erasing_stall({**episode, "steps": 35, "erased_trace": [0.0, 0.2, 0.6, 1.0]}, first)
+    assert done["stall_step"] == 35 and done["steering_steps_after"] == 0 and done["chosen_score"] is None
+    summary = summarise_stalls([row, never, {**done, "is_success": True, "no_contact_steps": 9}])
+    assert summary["failed_grasped"] == 0  # rows without grasped steps are left out of the failures
+    row["grasped_steps"] = never["grasped_steps"] = 30
+    summary = summarise_stalls([row, never, {**done, "is_success": True, "no_contact_steps": 9}])
+    assert summary["failed_grasped"] == 2 and summary["median_stall_step"] == 5
+    assert summary["lifted_after_stall"] == 2 and summary["on_board_after_stall"] == 0  # -0.3, -0.025
+    assert summary["mean_erased"] == pytest.approx(0.5) and summary["median_no_contact_steps_completed"] == 9

@@ -9,8 +9,6 @@ from lerobot_vital.experiment.base_policy import lerobot_train_policy_args, make
 from lerobot_vital.experiment.pipeline import METHODS, ExperimentConfig, TaskRun
 from lerobot_vital.experiment.report import (
     binomial_se,
-    episode_steering,
-    erasing_stall,
     eval_episodes,
     mean_by_step,
     method_edit_shift,
@@ -319,35 +317,6 @@ def test_mean_by_step_keeps_the_last_value_of_an_episode_that_ended_early():
     assert mean_by_step(episodes, "erased") == pytest.approx({"10": 0.0, "20": 30.0, "30": 60.0, "40": 70.0})
     assert mean_by_step([*episodes, {"erased": 0.3}], "erased") is None
     assert mean_by_step(episodes, "progress") is None
-
-
-def test_erasing_stall_finds_the_last_gain_and_reads_the_steering_after_it():
-    def steer(step, scores, tactile):
-        return {
-            "step": step,
-            "visual_reward": max(scores),
-            "visual_scores": scores,
-            "edit_rewards": [0.0, tactile],
-        }
-
-    trace = [
-        steer(0, [0.1, 0.3], 0.2),
-        steer(8, [0.2, 0.4], 0.3),
-        steer(16, [0.8, 0.9], -0.2),
-        steer(24, [0.7, 0.7], -0.4),
-    ]
-    trace += [steer(0, [0.5, 0.6], 0.1)]  # the next episode
-    first, second = episode_steering(trace)
-    assert [r["step"] for r in first] == [0, 8, 16, 24] and len(second) == 1
-    episode = {"seed": 7, "steps": 40, "is_success": False, "erased": 0.5, "progress": 0.6, "trace_every": 10}
-    row = erasing_stall({**episode, "erased_trace": [0.5, 0.5, 0.5, 0.5]}, first)  # all by step 10
-    assert row["stall_step"] == 10 and row["steps_after_stall"] == 30 and row["steering_steps_after"] == 2
-    assert row["chosen_score"] == pytest.approx(0.8) and row["score_spread"] == pytest.approx(0.05)
-    assert row["tactile_reward"] == pytest.approx(-0.3)  # the edited chunk's: lifted
-    never = erasing_stall({**episode, "erased_trace": [0.0] * 4}, first)
-    assert never["stall_step"] == 0 and never["steering_steps_after"] == 4
-    done = erasing_stall({**episode, "steps": 35, "erased_trace": [0.0, 0.2, 0.6, 1.0]}, first)
-    assert done["stall_step"] == 35 and done["steering_steps_after"] == 0 and done["chosen_score"] is None
 
 
 def test_an_earlier_checkpoint_is_evaluated_in_its_own_folder_while_training_goes_on(tmp_path):
