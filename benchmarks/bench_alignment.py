@@ -58,7 +58,7 @@ def main() -> None:
     args = parse_policy_and_expert_arguments(parser, "insertion")
 
     runs = expert_runs(args.experts, action_noise=args.expert_noise, grip=args.expert_grip or [None])
-    runs += [(p, p, None) for p in args.policy_path]
+    runs += args.policy_runs
     started = time.perf_counter()
     episodes = run_policies("insertion", runs, alignment_episode, args.episodes, args.seed, args.image_size)
     results = {n: {"summary": summarise_alignment(e), "episodes": e} for n, e in episodes.items()}

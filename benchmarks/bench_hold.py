@@ -47,7 +47,7 @@ def main() -> None:
     args = parse_policy_and_expert_arguments(parser, "pipette")
 
     runs = expert_runs(args.experts, grip_noise=args.expert_grip_noise)
-    runs += [(p, p, None) for p in args.policy_path]
+    runs += args.policy_runs
     started = time.perf_counter()
     episodes = run_policies("pipette", runs, hold_episode, args.episodes, args.seed, args.image_size)
     results = {n: {"summary": summarise_hold(e), "episodes": e} for n, e in episodes.items()}

@@ -58,7 +58,7 @@ def main() -> None:
         phase_switch_episode, verifiers=verifiers, plans=plans, threshold=args.threshold
     )
     runs = expert_runs(args.experts, grip=[None, -1.0] if args.empty_handed else [None])
-    runs += [(p, p, None) for p in args.policy_path]
+    runs += args.policy_runs
     started = time.perf_counter()
     episodes = run_policies("pipette", runs, episode, args.episodes, args.seed, args.image_size)
     reach_cm = 100 * PipetteTask.CUP_REACH

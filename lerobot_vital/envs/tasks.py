@@ -182,6 +182,7 @@ class WipeTask(SimTask):
         self.cells = np.stack(np.meshgrid(self.cell_x, self.cell_y), axis=-1).reshape(-1, 2)  # (rows*cols, 2)
         self.ink = np.zeros((2, rows * cols), np.float32)  # [black (+y), orange (-y)]
         self.initial_ink = np.ones(2, np.float32)
+        self.initial_ink_map = self.ink.copy()  # (2, cells) the marks as drawn at reset
         tex_id = model.texture("board_tex").id
         adr = model.tex_adr[tex_id]
         self.tex_id = tex_id
@@ -197,7 +198,8 @@ class WipeTask(SimTask):
         self.ink[:] = 0.0
         for side_index, sign in enumerate((1, -1)):
             self.ink[side_index] = self._draw_marks(rng, sign)
-        self.initial_ink = self.ink.sum(axis=1)
+        self.initial_ink_map = self.ink.copy()
+        self.initial_ink = self.initial_ink_map.sum(axis=1)
         self._update_texture()
         ez = scene.ERASER_HALF[2]
         pos = np.array(
@@ -250,16 +252,19 @@ class WipeTask(SimTask):
         if force > self.CONTACT_FORCE and self.first_side == 0:
             self.first_side = self.board_side(pos[1])
         if force > self.ERASE_THRESHOLD:
-            yaw = self.object_yaw()
-            rel = self.cells - pos[:2]
-            c, s = np.cos(yaw), np.sin(yaw)
-            u, v = rel[:, 0] * c + rel[:, 1] * s, -rel[:, 0] * s + rel[:, 1] * c
-            under = (np.abs(u) < scene.ERASER_HALF[0]) & (np.abs(v) < scene.ERASER_HALF[1])
-            under = np.flatnonzero(under)
+            under = self.cells_under_eraser()
             if len(under) and self.ink[:, under].any():
                 drop = self.ERASE_RATE * (force - self.ERASE_THRESHOLD)
                 self.ink[:, under] = np.maximum(self.ink[:, under] - drop, 0.0)
                 self._update_texture(under)
+
+    def cells_under_eraser(self) -> np.ndarray:
+        """Indices of the board cells under the eraser's footprint (its pose now, whatever its height)."""
+        pos, yaw = self.object_pos(), self.object_yaw()
+        rel = self.cells - pos[:2]
+        c, s = np.cos(yaw), np.sin(yaw)
+        u, v = rel[:, 0] * c + rel[:, 1] * s, -rel[:, 0] * s + rel[:, 1] * c
+        return np.flatnonzero((np.abs(u) < scene.ERASER_HALF[0]) & (np.abs(v) < scene.ERASER_HALF[1]))
 
     def erased_fraction(self) -> np.ndarray:
         """(2,) fraction of ink removed in [black region, orange region]."""

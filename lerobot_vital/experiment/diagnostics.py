@@ -7,7 +7,8 @@ steering step a callback sees the executed prefix and the policy's ``last_steeri
 The benchmarks ``bench_selection.py`` (visual mode selection) and ``bench_editing.py`` (tactile editing)
 are built on this; ``bench_reach.py`` runs plain base-policy checkpoints through the same loop to see
 whether they reach and grasp the object at all, ``bench_alignment.py`` measures how well aligned the
-peg is when it comes down on a hole (insertion), ``bench_hold.py`` where and why the dropper falls out
+peg is when it comes down on a hole (insertion), ``bench_coverage.py`` whether the eraser presses where
+the marks are (wiping), ``bench_hold.py`` where and why the dropper falls out
 of the gripper (pipette), and ``bench_phase_switch.py`` where a phase plan's first visual objective is
 judged reached, on the real frames and on the steered policy's imagined ones (pipette).
 ``bench_oracle.py`` runs whole episodes whose anchors the simulator picks instead of the world model
@@ -152,7 +153,8 @@ def run_steered_episode(
         action = action.squeeze(0).cpu().numpy()
         prefix.append(action)
         obs, _, terminated, truncated, info = env.step(action)
-        if terminated or truncated or (stop is not None and stop(len(prefix) - 1, info)):
+        stopped = stop is not None and stop(len(prefix) - 1, info)  # sees the last step too
+        if terminated or truncated or stopped:
             return prefix, info
 
 
@@ -789,6 +791,12 @@ def add_policy_and_expert_arguments(parser, default_out: str) -> None:
     """The arguments of a benchmark that runs whole episodes of LeRobot policy directories and scripted
     experts side by side (``bench_alignment.py``, ``bench_hold.py``)."""
     parser.add_argument("--policy_path", nargs="*", default=[], help="LeRobot policy directories")
+    parser.add_argument(
+        "--policy_name",
+        nargs="*",
+        default=[],
+        help="a row name per --policy_path (default: the paths)",
+    )
     parser.add_argument("--experts", nargs="*", default=[], help="scripted-expert qualities to add")
     parser.add_argument("--episodes", type=int, default=10, help="episodes per policy, goals alternating")
     parser.add_argument("--seed", type=int, default=100000, help="first env seed")
@@ -799,10 +807,17 @@ def add_policy_and_expert_arguments(parser, default_out: str) -> None:
 
 def parse_policy_and_expert_arguments(parser, task: str):
     """Parse ``parser``'s arguments (see :func:`add_policy_and_expert_arguments`) for ``task``; at least one
-    policy or expert is required. Sets torch's thread count."""
+    policy or expert is required. Sets torch's thread count. ``args.policy_runs`` holds the
+    :func:`run_policies` rows of the policy directories, named by ``--policy_name`` or their paths."""
     args = parser.parse_args()
     if not args.policy_path and not args.experts:
         parser.error("give --policy_path and/or --experts")
+    if args.policy_name and len(args.policy_name) != len(args.policy_path):
+        parser.error(
+            f"--policy_name: {len(args.policy_name)} names for {len(args.policy_path)} --policy_path entries"
+        )
+    names = args.policy_name or args.policy_path
+    args.policy_runs = [(n, p, None) for n, p in zip(names, args.policy_path, strict=True)]
     torch.set_num_threads(args.threads)
     args.task = task
     return args
@@ -1074,6 +1089,118 @@ def summarise_alignment(episodes: list[dict]) -> dict:
         "inserted_pct": pct(e["inserted"] for e in episodes),
         "median_jammed_steps": statistics.median(e["jammed_steps"] for e in episodes),
     }
+
+
+def coverage_episode(env, policy, pre, post, seed: int, goal: str) -> dict:
+    """Wiping: where the eraser pressed against where the marks are, over one whole episode.
+
+    The wiped side is the one the eraser first touched. ``swept`` marks the board cells that were under the
+    eraser while it pressed above the erase threshold at least once. Per episode: the share of that side's
+    ink under the swept cells; of the ink left at the end (None when almost none is), the share never
+    swept (the rest was swept too briefly or lightly) and the share inside the bounding box of the pressed
+    cells (gaps between strokes; the rest lies beyond their ends); the ink's and the pressed cells'
+    centroids on that side (cm, y counted away from the board's middle); how much of the ink's x extent
+    (the direction the scripted expert steps its rows in) and y extent (along its strokes) the pressed
+    cells miss; and the steps from the last firm press to the end with the eraser held off the board.
+    """
+    task = env.unwrapped.task_logic
+    if task.name != "wipe":
+        raise ValueError(f"coverage_episode: task {task.name!r} has no marks (use wipe)")
+    rec: dict = {"initial": None, "swept": None, "last_press": None, "off_after": 0}
+
+    def stop(step: int, info: dict) -> bool:
+        if rec["initial"] is None:  # nothing can be erased before the eraser is carried to the board
+            rec["initial"], rec["swept"] = task.initial_ink_map.copy(), np.zeros(len(task.cells), bool)
+        force = float(env.unwrapped.contact.pair_force["board"])
+        if force > task.ERASE_THRESHOLD:
+            rec["swept"][task.cells_under_eraser()] = True
+            rec["last_press"], rec["off_after"] = step, 0
+        elif rec["last_press"] is not None and task.grasped and force < task.CONTACT_FORCE:
+            rec["off_after"] += 1
+        return False
+
+    _, info = run_steered_episode(env, policy, pre, post, seed, goal, stop=stop)
+    out = {
+        "seed": seed,
+        "goal": goal,
+        "is_success": bool(info["is_success"]),
+        "visual_success": bool(info["visual_success"]),
+        "side": None,
+        "erased_pct": None,
+        "ink_swept_pct": None,
+        "left_unswept_pct": None,
+        "ink_centroid_cm": None,
+        "swept_centroid_cm": None,
+        "x_extent_missed_cm": None,
+        "y_extent_missed_cm": None,
+        "left_inside_pressed_box_pct": None,
+        "off_board_after_last_press": None,
+    }
+    if task.first_side == 0 or rec["initial"] is None:
+        return out
+    side = 0 if task.first_side > 0 else 1
+    ink0, ink1, swept = rec["initial"][side], task.ink[side], rec["swept"]
+    on_side = np.sign(task.cells[:, 1]) == task.first_side
+    inked = ink0 > 0.02
+    frame = np.array([100.0, 100.0 * task.first_side])  # cm, y positive away from the board's middle
+    out |= {
+        "side": "black" if side == 0 else "orange",
+        "erased_pct": 100.0 * float(1.0 - ink1.sum() / max(ink0.sum(), 1e-9)),
+        "ink_swept_pct": 100.0 * float(ink0[swept].sum() / max(ink0.sum(), 1e-9)),
+        "left_unswept_pct": (
+            100.0 * float(ink1[~swept].sum() / ink1.sum()) if ink1.sum() > 1e-3 * ink0.sum() else None
+        ),
+        "ink_centroid_cm": (frame * (ink0 @ task.cells) / max(float(ink0.sum()), 1e-9)).tolist(),
+        "off_board_after_last_press": rec["off_after"] if rec["last_press"] is not None else None,
+    }
+    pressed = swept & on_side
+    if pressed.any():
+        lo, hi = task.cells[pressed].min(axis=0), task.cells[pressed].max(axis=0)
+        ink_lo, ink_hi = task.cells[inked].min(axis=0), task.cells[inked].max(axis=0)
+        missed = 100.0 * (np.maximum(lo - ink_lo, 0.0) + np.maximum(ink_hi - hi, 0.0))
+        inside = ((task.cells >= lo) & (task.cells <= hi)).all(axis=1)
+        out |= {
+            "swept_centroid_cm": (frame * task.cells[pressed].mean(axis=0)).tolist(),
+            "x_extent_missed_cm": float(missed[0]),
+            "y_extent_missed_cm": float(missed[1]),
+            "left_inside_pressed_box_pct": (
+                100.0 * float(ink1[inside].sum() / ink1.sum())
+                if out["left_unswept_pct"] is not None
+                else None
+            ),
+        }
+    return out
+
+
+def summarise_coverage(episodes: list[dict]) -> dict:
+    """Over the episodes that pressed on the board (rows of :func:`coverage_episode`): how much of the ink
+    the eraser went over, where what was left lies, and whether the swept area follows the marks (the rank
+    correlation over episodes of the ink's centroid with the swept cells' centroid, per axis; the
+    scripted expert plans its rows from the marks, so it is near 1 for it)."""
+    pressed = [e for e in episodes if e["swept_centroid_cm"] is not None]
+    out = {
+        "episodes": len(episodes),
+        "success_pct": _pct(sum(e["is_success"] for e in episodes), len(episodes)),
+        "pressed_pct": _pct(len(pressed), len(episodes)),
+    }
+    for key in (
+        "erased_pct",
+        "ink_swept_pct",
+        "left_unswept_pct",
+        "left_inside_pressed_box_pct",
+        "x_extent_missed_cm",
+        "y_extent_missed_cm",
+    ):
+        out[f"mean_{key}"] = _mean(e[key] for e in pressed)
+    out["median_off_board_after_last_press"] = _median(e["off_board_after_last_press"] for e in pressed)
+    for axis, name in enumerate("xy"):
+        ink = [e["ink_centroid_cm"][axis] for e in pressed]
+        swept = [e["swept_centroid_cm"][axis] for e in pressed]
+        out[f"centroid_{name}_rank_correlation"] = spearman(ink, swept) if len(pressed) > 2 else None
+        out[f"median_centroid_{name}_offset_cm"] = _median(
+            abs(a - b) for a, b in zip(ink, swept, strict=True)
+        )
+    return out
 
 
 #: the dropper is *lifted* while grasped with its bulb more than this (m) above where it started

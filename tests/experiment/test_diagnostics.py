@@ -9,11 +9,13 @@ import torch
 from lerobot_vital import VitalSteeredConfig
 from lerobot_vital.experiment.diagnostics import (
     add_common_arguments,
+    add_policy_and_expert_arguments,
     append_episodes,
     component_overrides,
     episode_steering,
     erasing_stall,
     load_seed_runs,
+    parse_policy_and_expert_arguments,
     summarise_stalls,
 )
 from lerobot_vital.steering.interfaces import STATE_KEY
@@ -35,6 +37,22 @@ def test_benchmark_flags_override_the_steered_policys_options(tmp_path):
     assert (config.verifier_camera, config.lookahead_noise) == ("observation.images.wrist", "shared")
     assert (config.lookahead_actions, config.lookahead_draws) == ("planned", 3)
     assert component_overrides(parser.parse_args([])) == {}
+
+
+def test_policy_rows_take_their_names_and_a_name_count_mismatch_is_refused(tmp_path, monkeypatch):
+    def parse(*flags):
+        parser = argparse.ArgumentParser()
+        add_policy_and_expert_arguments(parser, str(tmp_path / "out.json"))
+        monkeypatch.setattr("sys.argv", ["bench", *flags])
+        return parse_policy_and_expert_arguments(parser, "wipe")
+
+    args = parse("--policy_path", "a", "b/c", "--policy_name", "base", "vital")
+    assert args.policy_runs == [("base", "a", None), ("vital", "b/c", None)] and args.task == "wipe"
+    assert parse("--policy_path", "a").policy_runs == [("a", "a", None)]
+    with pytest.raises(SystemExit):
+        parse("--policy_path", "a", "b", "--policy_name", "base")
+    with pytest.raises(SystemExit):
+        parse("--policy_name", "base")  # neither a policy nor an expert
 
 
 class _WindowedWorldModel(torch.nn.Module):

@@ -10,10 +10,12 @@ from lerobot_vital.envs.vital_sim_env import VitalSimEnv
 from lerobot_vital.experiment.diagnostics import (
     ExpertPolicy,
     alignment_episode,
+    coverage_episode,
     expert_runs,
     hold_episode,
     reach_episode,
     summarise_alignment,
+    summarise_coverage,
     summarise_hold,
     summarise_reach,
 )
@@ -166,6 +168,42 @@ def test_hold_finds_the_drops_and_the_commands_that_caused_them():
 
     with pytest.raises(ValueError, match="'wipe'"):
         hold_episode(VitalSimEnv("wipe", image_size=16), StillPolicy(), identity, identity, 1, "orange")
+
+
+def test_coverage_sees_the_partial_wipe_leave_unswept_marks_and_the_good_one_follow_them():
+    env = VitalSimEnv("wipe", image_size=16)
+    seeds = (1, 2, 3, 4)
+    runs = {
+        q: [
+            coverage_episode(env, ExpertPolicy(env, q, seed=s), identity, identity, s, "orange")
+            for s in seeds
+        ]
+        for q in ("good", "partial")
+    }
+    still = coverage_episode(env, StillPolicy(), identity, identity, 1, "orange")
+    env.close()
+    for e in runs["good"]:
+        assert e["side"] == "orange" and e["visual_success"]
+        # erasing happens only under the pressed eraser, the step that completes the wipe included
+        assert e["ink_swept_pct"] >= e["erased_pct"] - 1e-3 and e["erased_pct"] > 90
+        assert e["x_extent_missed_cm"] < 1.0
+    for e in runs["partial"]:
+        # it stops after half of its rows: what is left was never pressed over, and it stays lifted
+        assert e["erased_pct"] < 90 and e["left_unswept_pct"] > 90 and e["x_extent_missed_cm"] > 1.0
+        assert e["off_board_after_last_press"] > 20
+    assert still["side"] is None and still["swept_centroid_cm"] is None and not still["is_success"]
+
+    good, partial = summarise_coverage(runs["good"] + [still]), summarise_coverage(runs["partial"])
+    assert good["episodes"] == 5 and good["pressed_pct"] == 80 and good["success_pct"] == 80
+    assert good["mean_ink_swept_pct"] > partial["mean_ink_swept_pct"] + 20
+    assert good["median_off_board_after_last_press"] < partial["median_off_board_after_last_press"]
+    # the expert plans its rows from the marks: the pressed area follows them from seed to seed
+    assert good["centroid_y_rank_correlation"] > 0.7
+
+    with pytest.raises(ValueError, match="'insertion'"):
+        coverage_episode(
+            VitalSimEnv("insertion", image_size=16), StillPolicy(), identity, identity, 1, "left"
+        )
 
 
 def test_expert_runs_name_every_combination_of_their_settings():
