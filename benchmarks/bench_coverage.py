@@ -4,13 +4,16 @@ Contact success on wiping needs 95 % of the commanded marks erased, and the mark
 in their region each episode. This runs each given LeRobot policy directory (a ``lerobot-train`` checkpoint
 or a ``vital_steered`` policy) for whole episodes from the same seeds and reports, on the side the eraser
 first touched, how much of the ink it pressed over, how much of the ink left at the end it never pressed
-over and how much of that lies between its strokes, how much of the marks' extent its pressing missed, how long it stayed off the board after its last
-press, and whether the pressed area follows the marks from episode to episode (rank correlation of the
-marks' centroid with the pressed cells' centroid). ``--experts good`` adds the scripted expert, which plans
+over and how much of that lies between its strokes, how much of the marks' extent its pressing missed,
+how long it stayed off the board after its last press (and, for a steered policy, how many of its
+candidates would have brought the eraser back down to the board then, and how often it chose one), and
+whether the pressed area follows the marks from episode to episode (rank correlation of the marks'
+centroid with the pressed cells' centroid). ``--experts good`` adds the scripted expert, which plans
 its rows from the marks, as the reference row.
 
     python benchmarks/bench_coverage.py --episodes=20 --experts good \\
-        --policy_path checkpoints/vital_sim/wipe/base_policy checkpoints/vital_sim/wipe
+        --policy_path checkpoints/vital_sim/wipe/base_policy checkpoints/vital_sim/wipe \\
+        --policy_name base vital
 """
 
 from __future__ import annotations
@@ -57,6 +60,7 @@ def main() -> None:
         "centroid rank correlation x / y",
         "median centroid offset x / y (cm)",
         "median steps off the board after the last press",
+        "lifted after a press: candidates reaching the board % (chosen %)",
     ]
     rows = []
     for name, r in results.items():
@@ -74,6 +78,7 @@ def main() -> None:
                 f"{cell(s['centroid_x_rank_correlation'], '.2f')} / {cell(s['centroid_y_rank_correlation'], '.2f')}",
                 f"{cell(s['median_centroid_x_offset_cm'])} / {cell(s['median_centroid_y_offset_cm'])}",
                 cell(s["median_off_board_after_last_press"], ".0f"),
+                f"{cell(s['mean_hover_candidates_reaching_pct'])} ({cell(s['mean_hover_chosen_reaching_pct'])})",
             ]
         )
     print_markdown_table(header, rows)

@@ -1102,11 +1102,39 @@ def coverage_episode(env, policy, pre, post, seed: int, goal: str) -> dict:
     centroids on that side (cm, y counted away from the board's middle); how much of the ink's x extent
     (the direction the scripted expert steps its rows in) and y extent (along its strokes) the pressed
     cells miss; and the steps from the last firm press to the end with the eraser held off the board.
+    For a steered policy also, at its steering steps with the eraser held above the board after a press,
+    the share of its candidates whose executed chunk would bring the eraser back down to the board (their
+    summed downward commands at least the gap) and how often the chosen one would.
     """
+    from lerobot_vital.envs import scene
+    from lerobot_vital.envs.vital_sim_env import MAX_DELTA_POS
+
     task = env.unwrapped.task_logic
     if task.name != "wipe":
         raise ValueError(f"coverage_episode: task {task.name!r} has no marks (use wipe)")
-    rec: dict = {"initial": None, "swept": None, "last_press": None, "off_after": 0}
+    rec: dict = {"initial": None, "swept": None, "last_press": None, "off_after": 0, "hover": []}
+    start = policy.base.config.n_obs_steps - 1 if hasattr(policy, "base") else 0
+
+    def on_steer(prefix: list[np.ndarray], steering: dict, info: dict) -> None:
+        # held above the board after having pressed: would the candidates bring the eraser back down?
+        result = steering["result"]
+        gap = float(task.object_pos()[2] - scene.ERASER_HALF[2] - scene.BOARD_TOP)
+        if rec["last_press"] is None or not task.grasped or gap < 0.002 or result.candidates is None:
+            return
+        n = result.actions.shape[1]
+        descent = [
+            -float(to_raw_actions(post, result.candidates[i : i + 1, start : start + n])[:, 2].sum())
+            for i in range(result.candidates.shape[0])
+        ]
+        reaches = [d * MAX_DELTA_POS >= gap for d in descent]
+        rec["hover"].append(
+            {
+                "step": len(prefix),
+                "gap_cm": 100 * gap,
+                "reaching": float(np.mean(reaches)),
+                "chosen_reaches": bool(reaches[result.chosen[0]]),
+            }
+        )
 
     def stop(step: int, info: dict) -> bool:
         if rec["initial"] is None:  # nothing can be erased before the eraser is carried to the board
@@ -1119,11 +1147,15 @@ def coverage_episode(env, policy, pre, post, seed: int, goal: str) -> dict:
             rec["off_after"] += 1
         return False
 
-    _, info = run_steered_episode(env, policy, pre, post, seed, goal, stop=stop)
+    _, info = run_steered_episode(env, policy, pre, post, seed, goal, on_steer=on_steer, stop=stop)
+    hover = rec["hover"]
     out = {
         "seed": seed,
         "goal": goal,
         "is_success": bool(info["is_success"]),
+        "hover_steering_steps": len(hover),
+        "hover_candidates_reaching_pct": _mean(100.0 * h["reaching"] for h in hover),
+        "hover_chosen_reaching_pct": _pct(sum(h["chosen_reaches"] for h in hover), len(hover)),
         "visual_success": bool(info["visual_success"]),
         "side": None,
         "erased_pct": None,
@@ -1193,6 +1225,10 @@ def summarise_coverage(episodes: list[dict]) -> dict:
     ):
         out[f"mean_{key}"] = _mean(e[key] for e in pressed)
     out["median_off_board_after_last_press"] = _median(e["off_board_after_last_press"] for e in pressed)
+    hovered = [e for e in pressed if e.get("hover_steering_steps")]
+    out["hovered_pct"] = _pct(len(hovered), len(pressed))
+    out["mean_hover_candidates_reaching_pct"] = _mean(e["hover_candidates_reaching_pct"] for e in hovered)
+    out["mean_hover_chosen_reaching_pct"] = _mean(e["hover_chosen_reaching_pct"] for e in hovered)
     for axis, name in enumerate("xy"):
         ink = [e["ink_centroid_cm"][axis] for e in pressed]
         swept = [e["swept_centroid_cm"][axis] for e in pressed]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 import torch
@@ -204,6 +206,41 @@ def test_coverage_sees_the_partial_wipe_leave_unswept_marks_and_the_good_one_fol
         coverage_episode(
             VitalSimEnv("insertion", image_size=16), StillPolicy(), identity, identity, 1, "left"
         )
+
+
+class SteeredPartialWiper(ExpertPolicy):
+    """The partial-wipe expert reporting a steering step every 8 actions with two candidates, one that goes
+    straight down and one that goes up; it always picks the one going up."""
+
+    def __init__(self, env, **kwargs):
+        super().__init__(env, "partial", **kwargs)
+        self.last_steering, self._step = None, 0
+
+    def reset(self):
+        super().reset()
+        self._step = 0
+
+    def select_action(self, batch):
+        if self._step % 8 == 0:
+            candidates = torch.zeros(2, 16, 7)
+            candidates[0, :, 2], candidates[1, :, 2] = -1.0, 1.0
+            result = SimpleNamespace(actions=candidates[:1, :8], candidates=candidates, chosen=[1])
+            self.last_steering = {"result": result}
+        self._step += 1
+        return super().select_action(batch)
+
+
+def test_coverage_asks_whether_the_candidates_would_bring_a_lifted_eraser_back_down():
+    env = VitalSimEnv("wipe", image_size=16)
+    steered = coverage_episode(env, SteeredPartialWiper(env, seed=2), identity, identity, 2, "orange")
+    plain = coverage_episode(env, ExpertPolicy(env, "partial", seed=2), identity, identity, 2, "orange")
+    env.close()
+    # it lifts after half of its rows; from then on one candidate in two goes down, and never the chosen one
+    assert steered["hover_steering_steps"] > 5
+    assert steered["hover_candidates_reaching_pct"] == 50.0 and steered["hover_chosen_reaching_pct"] == 0.0
+    assert plain["hover_steering_steps"] == 0 and plain["hover_candidates_reaching_pct"] is None
+    summary = summarise_coverage([steered, plain])
+    assert summary["hovered_pct"] == 50 and summary["mean_hover_candidates_reaching_pct"] == 50.0
 
 
 def test_expert_runs_name_every_combination_of_their_settings():
