@@ -94,15 +94,16 @@ def load_steered(policy_path: str, mode: str = "vital", **overrides):
     return policy, pre, post
 
 
-def load_policy_dir(path: str):
+def load_policy_dir(path: str, **overrides):
     """(policy, preprocessor, postprocessor, image size) of a LeRobot policy directory given as
-    ``--policy_path`` (a ``lerobot-train`` checkpoint or a ``vital_steered`` policy), on the CPU; the image
-    size is that of its cameras, which the simulated benchmark must render at."""
+    ``--policy_path`` (a ``lerobot-train`` checkpoint or a ``vital_steered`` policy), on the CPU, with
+    ``overrides`` set in its config (e.g. ``mode="visual_lookahead"`` for a steered one); the image size is
+    that of its cameras, which the simulated benchmark must render at."""
     from lerobot_vital.scripts.record_sim import load_policy
 
     if not (Path(path) / "config.json").is_file():
         raise FileNotFoundError(f"--policy_path {path}: no config.json (not a LeRobot policy directory)")
-    policy, pre, post = load_policy(path, "cpu")
+    policy, pre, post = load_policy(path, "cpu", **overrides)
     if getattr(policy, "name", None) == "vital_steered":
         return policy, pre, post, policy_image_size(policy)
     cameras = [k for k in policy.config.input_features if k.startswith("observation.images.")]
@@ -797,6 +798,12 @@ def add_policy_and_expert_arguments(parser, default_out: str) -> None:
         default=[],
         help="a row name per --policy_path (default: the paths)",
     )
+    parser.add_argument(
+        "--policy_mode",
+        nargs="*",
+        default=[],
+        help="a steering mode per --policy_path for steered policies (saved: as saved)",
+    )
     parser.add_argument("--experts", nargs="*", default=[], help="scripted-expert qualities to add")
     parser.add_argument("--episodes", type=int, default=10, help="episodes per policy, goals alternating")
     parser.add_argument("--seed", type=int, default=100000, help="first env seed")
@@ -808,16 +815,26 @@ def add_policy_and_expert_arguments(parser, default_out: str) -> None:
 def parse_policy_and_expert_arguments(parser, task: str):
     """Parse ``parser``'s arguments (see :func:`add_policy_and_expert_arguments`) for ``task``; at least one
     policy or expert is required. Sets torch's thread count. ``args.policy_runs`` holds the
-    :func:`run_policies` rows of the policy directories, named by ``--policy_name`` or their paths."""
+    :func:`run_policies` rows of the policy directories, named by ``--policy_name`` or their paths, each
+    in its ``--policy_mode``."""
+    from lerobot_vital.steering.steerer import MODES
+
     args = parser.parse_args()
     if not args.policy_path and not args.experts:
         parser.error("give --policy_path and/or --experts")
-    if args.policy_name and len(args.policy_name) != len(args.policy_path):
-        parser.error(
-            f"--policy_name: {len(args.policy_name)} names for {len(args.policy_path)} --policy_path entries"
-        )
+    for flag in ("policy_name", "policy_mode"):
+        values = getattr(args, flag)
+        if values and len(values) != len(args.policy_path):
+            parser.error(f"--{flag}: {len(values)} values for {len(args.policy_path)} --policy_path entries")
+    for mode in args.policy_mode:
+        if mode != "saved" and mode not in MODES:
+            parser.error(f"--policy_mode {mode!r}: not one of saved, {', '.join(MODES)}")
     names = args.policy_name or args.policy_path
-    args.policy_runs = [(n, p, None) for n, p in zip(names, args.policy_path, strict=True)]
+    modes = args.policy_mode or ["saved"] * len(args.policy_path)
+    args.policy_runs = [
+        (n, p, None if m == "saved" else {"mode": m})
+        for n, p, m in zip(names, args.policy_path, modes, strict=True)
+    ]
     torch.set_num_threads(args.threads)
     args.task = task
     return args
@@ -880,21 +897,21 @@ def expert_runs(qualities: list[str], **variants: list) -> list[tuple[str, None,
 def run_policies(
     task: str, runs: list[tuple], episode: Callable[..., dict], count: int, seed: int, image_size: int
 ) -> dict[str, list[dict]]:
-    """``{name: episodes}`` of :func:`run_episodes` for each ``(name, policy_dir, expert_kwargs)`` run:
-    a LeRobot policy directory (``expert_kwargs`` None) or a scripted expert (``policy_dir`` None, rendered
-    at ``image_size``)."""
+    """``{name: episodes}`` of :func:`run_episodes` for each ``(name, policy_dir, kwargs)`` run: a LeRobot
+    policy directory (``kwargs``: None or config overrides for :func:`load_policy_dir`) or a scripted
+    expert (``policy_dir`` None, ``kwargs`` those of :class:`ExpertPolicy`, rendered at ``image_size``)."""
     from lerobot_vital.envs.vital_sim_env import VitalSimEnv
 
     def identity(x):
         return x
 
     results = {}
-    for name, path, expert in runs:
+    for name, path, kwargs in runs:
         if path is None:
             env = VitalSimEnv(task, "random", image_size)
-            policy, pre, post = ExpertPolicy(env, seed=seed, **expert), identity, identity
+            policy, pre, post = ExpertPolicy(env, seed=seed, **kwargs), identity, identity
         else:
-            policy, pre, post, size = load_policy_dir(path)
+            policy, pre, post, size = load_policy_dir(path, **(kwargs or {}))
             env = VitalSimEnv(task, "random", size)
         results[name] = run_episodes(env, policy, pre, post, episode, count, seed)
     return results

@@ -39,7 +39,7 @@ def test_benchmark_flags_override_the_steered_policys_options(tmp_path):
     assert component_overrides(parser.parse_args([])) == {}
 
 
-def test_policy_rows_take_their_names_and_a_name_count_mismatch_is_refused(tmp_path, monkeypatch):
+def test_policy_rows_take_their_names_and_modes_and_bad_ones_are_refused(tmp_path, monkeypatch):
     def parse(*flags):
         parser = argparse.ArgumentParser()
         add_policy_and_expert_arguments(parser, str(tmp_path / "out.json"))
@@ -49,6 +49,10 @@ def test_policy_rows_take_their_names_and_a_name_count_mismatch_is_refused(tmp_p
     args = parse("--policy_path", "a", "b/c", "--policy_name", "base", "vital")
     assert args.policy_runs == [("base", "a", None), ("vital", "b/c", None)] and args.task == "wipe"
     assert parse("--policy_path", "a").policy_runs == [("a", "a", None)]
+    modes = parse("--policy_path", "a", "b", "--policy_mode", "saved", "visual_lookahead").policy_runs
+    assert modes == [("a", "a", None), ("b", "b", {"mode": "visual_lookahead"})]
+    with pytest.raises(SystemExit):
+        parse("--policy_path", "a", "--policy_mode", "lookahead")  # not a steering mode
     with pytest.raises(SystemExit):
         parse("--policy_path", "a", "b", "--policy_name", "base")
     with pytest.raises(SystemExit):
