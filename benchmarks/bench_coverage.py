@@ -61,6 +61,7 @@ def main() -> None:
         "median centroid offset x / y (cm)",
         "median steps off the board after the last press",
         "lifted after a press: candidates reaching the board % (chosen %)",
+        "steps offering one % (chosen then %)",
     ]
     rows = []
     for name, r in results.items():
@@ -79,6 +80,7 @@ def main() -> None:
                 f"{cell(s['median_centroid_x_offset_cm'])} / {cell(s['median_centroid_y_offset_cm'])}",
                 cell(s["median_off_board_after_last_press"], ".0f"),
                 f"{cell(s['mean_hover_candidates_reaching_pct'])} ({cell(s['mean_hover_chosen_reaching_pct'])})",
+                f"{cell(s['hover_steps_offering_a_return_pct'])} ({cell(s['return_chosen_when_offered_pct'])})",
             ]
         )
     print_markdown_table(header, rows)

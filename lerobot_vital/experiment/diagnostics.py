@@ -1121,7 +1121,7 @@ def coverage_episode(env, policy, pre, post, seed: int, goal: str) -> dict:
     cells miss; and the steps from the last firm press to the end with the eraser held off the board.
     For a steered policy also, at its steering steps with the eraser held above the board after a press,
     the share of its candidates whose executed chunk would bring the eraser back down to the board (their
-    summed downward commands at least the gap) and how often the chosen one would.
+    summed downward commands at least the gap) and how often the chosen one would (``hover``: per step).
     """
     from lerobot_vital.envs import scene
     from lerobot_vital.envs.vital_sim_env import MAX_DELTA_POS
@@ -1173,6 +1173,7 @@ def coverage_episode(env, policy, pre, post, seed: int, goal: str) -> dict:
         "hover_steering_steps": len(hover),
         "hover_candidates_reaching_pct": _mean(100.0 * h["reaching"] for h in hover),
         "hover_chosen_reaching_pct": _pct(sum(h["chosen_reaches"] for h in hover), len(hover)),
+        "hover": hover,
         "visual_success": bool(info["visual_success"]),
         "side": None,
         "erased_pct": None,
@@ -1246,6 +1247,12 @@ def summarise_coverage(episodes: list[dict]) -> dict:
     out["hovered_pct"] = _pct(len(hovered), len(pressed))
     out["mean_hover_candidates_reaching_pct"] = _mean(e["hover_candidates_reaching_pct"] for e in hovered)
     out["mean_hover_chosen_reaching_pct"] = _mean(e["hover_chosen_reaching_pct"] for e in hovered)
+    # the steering steps themselves: was there a candidate coming back down, and was it chosen then?
+    steps = [h for e in hovered for h in e.get("hover", [])]
+    offered = [h for h in steps if h["reaching"] > 0]
+    out["hover_steps"] = len(steps)
+    out["hover_steps_offering_a_return_pct"] = _pct(len(offered), len(steps))
+    out["return_chosen_when_offered_pct"] = _pct(sum(h["chosen_reaches"] for h in offered), len(offered))
     for axis, name in enumerate("xy"):
         ink = [e["ink_centroid_cm"][axis] for e in pressed]
         swept = [e["swept_centroid_cm"][axis] for e in pressed]

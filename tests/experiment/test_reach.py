@@ -241,6 +241,9 @@ def test_coverage_asks_whether_the_candidates_would_bring_a_lifted_eraser_back_d
     assert plain["hover_steering_steps"] == 0 and plain["hover_candidates_reaching_pct"] is None
     summary = summarise_coverage([steered, plain])
     assert summary["hovered_pct"] == 50 and summary["mean_hover_candidates_reaching_pct"] == 50.0
+    assert summary["hover_steps"] == steered["hover_steering_steps"] == len(steered["hover"])
+    assert summary["hover_steps_offering_a_return_pct"] == 100
+    assert summary["return_chosen_when_offered_pct"] == 0
 
 
 def test_expert_runs_name_every_combination_of_their_settings():
