@@ -695,12 +695,15 @@ def write_results(args, seconds: float, episodes: list, summary: dict, steps: li
 def write_policy_results(args, count: int, seconds: float, policies: dict, **fields) -> dict:
     """Write the JSON of a benchmark that runs each of ``args.policy_path`` (``bench_reach.py``,
     ``bench_localisation.py``) to ``args.out``: machine, task, the ``count`` seeds from ``args.seed``,
-    ``fields``, the duration, then the per-policy results; returns it."""
+    ``fields``, the policy directory and config overrides of each named policy row where the benchmark
+    took ``--policy_name`` / ``--policy_mode``, the duration, then the per-policy results; returns it."""
+    runs = getattr(args, "policy_runs", [])
     results = {
         "machine": f"{platform.machine()} cpu, {args.threads} torch thread(s)",
         "task": args.task,
         "seeds": [args.seed, args.seed + count - 1],
         **fields,
+        **({"policy_dirs": {n: {"path": p, "overrides": o} for n, p, o in runs}} if runs else {}),
         "seconds": seconds,
         "policies": policies,
     }

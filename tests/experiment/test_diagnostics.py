@@ -17,6 +17,7 @@ from lerobot_vital.experiment.diagnostics import (
     load_seed_runs,
     parse_policy_and_expert_arguments,
     summarise_stalls,
+    write_policy_results,
 )
 from lerobot_vital.steering.interfaces import STATE_KEY
 
@@ -49,8 +50,11 @@ def test_policy_rows_take_their_names_and_modes_and_bad_ones_are_refused(tmp_pat
     args = parse("--policy_path", "a", "b/c", "--policy_name", "base", "vital")
     assert args.policy_runs == [("base", "a", None), ("vital", "b/c", None)] and args.task == "wipe"
     assert parse("--policy_path", "a").policy_runs == [("a", "a", None)]
-    modes = parse("--policy_path", "a", "b", "--policy_mode", "saved", "visual_lookahead").policy_runs
-    assert modes == [("a", "a", None), ("b", "b", {"mode": "visual_lookahead"})]
+    args = parse("--policy_path", "a", "b", "--policy_mode", "saved", "visual_lookahead")
+    assert args.policy_runs == [("a", "a", None), ("b", "b", {"mode": "visual_lookahead"})]
+    written = write_policy_results(args, 2, 1.0, {})  # the JSON says what each row ran
+    assert json.loads((tmp_path / "out.json").read_text()) == written
+    assert written["policy_dirs"]["b"] == {"path": "b", "overrides": {"mode": "visual_lookahead"}}
     with pytest.raises(SystemExit):
         parse("--policy_path", "a", "--policy_mode", "lookahead")  # not a steering mode
     with pytest.raises(SystemExit):
