@@ -10,7 +10,8 @@ training-time augmentation hides it from the policy while it learns. It also run
 action chunk from the first ``--chunk_resets`` resets and reports the median cosine between the chunk's mean
 horizontal motion and the direction from the gripper to the object (near 1: the chunk heads for the
 object), next to that of always heading where the object usually is (what a chunk that ignores the
-images scores at best).
+images scores at best). ``--target=marks`` (wiping) probes instead the centre of each side's marks, as
+drawn at reset (``camera/crop:black`` and ``:orange``): does the encoder see where the ink is?
 
     python benchmarks/bench_localisation.py --task=insertion --policy_path <run>/checkpoints/004000/pretrained_model
 """
@@ -33,6 +34,12 @@ def main() -> None:
         "--policy_path", nargs="+", required=True, help="LeRobot diffusion policy directories"
     )
     parser.add_argument("--task", default="insertion")
+    parser.add_argument(
+        "--target",
+        choices=("object", "marks"),
+        default="object",
+        help="what to locate: the object's start position, or (wipe) the centre of each side's marks",
+    )
     parser.add_argument("--resets", type=int, default=300, help="env resets (two thirds fit the probe)")
     parser.add_argument("--seed", type=int, default=300000, help="first env seed")
     parser.add_argument("--ridge", type=float, default=1.0)
@@ -40,6 +47,8 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "localisation.json"))
     args = parser.parse_args()
+    if args.target == "marks" and args.task != "wipe":
+        parser.error(f"--target=marks: task {args.task!r} has no marks (use --task=wipe)")
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
 
@@ -64,16 +73,22 @@ def main() -> None:
             resets = []
             for i in range(args.resets):
                 obs, _ = env.reset(seed=args.seed + i, options={"goal": GOALS[args.task][i % 2]})
-                tcp = env.unwrapped.data.site("tcp").xpos[:2]
-                obj = env.unwrapped.task_logic.object_pos()[:2]
-                resets.append((obs, 100 * obj.copy(), (obj - tcp).copy()))
+                task = env.unwrapped.task_logic
+                tcp, obj = env.unwrapped.data.site("tcp").xpos[:2], task.object_pos()[:2]
+                targets = {"": 100 * obj.copy()}
+                if args.target == "marks":  # each side's marks, wherever the commanded goal is
+                    targets = {
+                        f":{g}": 100 * task.marks_centroid(k) for k, g in enumerate(("black", "orange"))
+                    }
+                resets.append((obs, targets, (obj - tcp).copy()))
             env.close()
             envs[size] = resets
-        positions = np.array([p for _, p, _ in envs[size]])
+        names = list(envs[size][0][1])
+        positions = {n: np.array([t[n] for _, t, _ in envs[size]]) for n in names}
         feats = {(cam, crop): [] for cam in cameras for crop in ("centre", "random")}
         cosines = []
-        to_objects = np.array([t for _, _, t in envs[size][: args.chunk_resets]])
-        usual = to_objects.mean(axis=0)  # a chunk that always heads where the object usually is
+        to_objects = np.array([t for _, _, t in envs[size][: args.chunk_resets]]).reshape(-1, 2)
+        usual = to_objects.mean(axis=0) if len(to_objects) else np.zeros(2)  # where the object usually is
         usual_cos = to_objects @ usual / (np.linalg.norm(to_objects, axis=1) * np.linalg.norm(usual) + 1e-9)
         with torch.inference_mode():
             for i, (obs, _, to_object) in enumerate(envs[size]):
@@ -88,16 +103,18 @@ def main() -> None:
                     norm = np.linalg.norm(move) * np.linalg.norm(to_object) + 1e-9
                     cosines.append(float(move @ to_object / norm))
         results[path] = {
-            f"{cam.removeprefix('observation.images.')}/{crop}": probe_position(
-                f, positions, ridge=args.ridge
+            f"{cam.removeprefix('observation.images.')}/{crop}{n}": probe_position(
+                f, positions[n], ridge=args.ridge
             )
             for (cam, crop), f in feats.items()
+            for n in names
         } | {
             "first_chunk_cosine_median": float(np.median(cosines)) if cosines else None,
             "usual_direction_cosine_median": float(np.median(usual_cos)) if cosines else None,
         }
 
-    print(f"\n{args.task}: object start position (cm) from the encoder's keypoints, {args.resets} resets")
+    what = "object start position" if args.target == "object" else "centre of each side's marks"
+    print(f"\n{args.task}: {what} (cm) from the encoder's keypoints, {args.resets} resets")
     print("| policy | camera / crop | probe median error (cm) | mean-position baseline (cm) |")
     print("|---|---|---|---|")
     for path, rows in results.items():
@@ -112,7 +129,9 @@ def main() -> None:
         cos, usual = rows["first_chunk_cosine_median"], rows["usual_direction_cosine_median"]
         if cos is not None:
             print(f"| {path} | {cos:+.2f} | {usual:+.2f} |")
-    write_policy_results(args, args.resets, time.perf_counter() - started, results, ridge=args.ridge)
+    write_policy_results(
+        args, args.resets, time.perf_counter() - started, results, ridge=args.ridge, target=args.target
+    )
 
 
 if __name__ == "__main__":

@@ -266,6 +266,12 @@ class WipeTask(SimTask):
         u, v = rel[:, 0] * c + rel[:, 1] * s, -rel[:, 0] * s + rel[:, 1] * c
         return np.flatnonzero((np.abs(u) < scene.ERASER_HALF[0]) & (np.abs(v) < scene.ERASER_HALF[1]))
 
+    def marks_centroid(self, side_index: int) -> np.ndarray:
+        """(x, y) in m: the ink-weighted centre of the marks of side ``side_index`` (0 black, 1 orange) as
+        drawn at reset."""
+        ink = self.initial_ink_map[side_index]
+        return (ink @ self.cells) / max(float(ink.sum()), 1e-9)
+
     def erased_fraction(self) -> np.ndarray:
         """(2,) fraction of ink removed in [black region, orange region]."""
         return 1.0 - self.ink.sum(axis=1) / np.maximum(self.initial_ink, 1e-6)

@@ -1203,7 +1203,7 @@ def coverage_episode(env, policy, pre, post, seed: int, goal: str) -> dict:
         "left_unswept_pct": (
             100.0 * float(ink1[~swept].sum() / ink1.sum()) if ink1.sum() > 1e-3 * ink0.sum() else None
         ),
-        "ink_centroid_cm": (frame * (ink0 @ task.cells) / max(float(ink0.sum()), 1e-9)).tolist(),
+        "ink_centroid_cm": (frame * task.marks_centroid(side)).tolist(),
         "off_board_after_last_press": rec["off_after"] if rec["last_press"] is not None else None,
     }
     pressed = swept & on_side

@@ -183,7 +183,14 @@ def test_coverage_sees_the_partial_wipe_leave_unswept_marks_and_the_good_one_fol
         for q in ("good", "partial")
     }
     still = coverage_episode(env, StillPolicy(), identity, identity, 1, "orange")
+    # the marks' centre as drawn, in the side's frame (y away from the board's middle), within their region
+    task = env.unwrapped.task_logic
+    env.reset(seed=4, options={"goal": "orange"})
+    black, orange = task.marks_centroid(0), task.marks_centroid(1)
     env.close()
+    assert task.REGION_X[0] < black[0] < task.REGION_X[1] and task.REGION_Y[0] < black[1] < task.REGION_Y[1]
+    assert task.REGION_Y[0] < -orange[1] < task.REGION_Y[1]
+    assert np.allclose(runs["good"][-1]["ink_centroid_cm"], [100 * orange[0], -100 * orange[1]])
     for e in runs["good"]:
         assert e["side"] == "orange" and e["visual_success"]
         # erasing happens only under the pressed eraser, the step that completes the wipe included
