@@ -125,6 +125,9 @@ class ExperimentConfig:
             bundle needs no training stage; the ``*_vt`` methods steer the visuo-tactile base policy of the
             ``base_vt`` stage with the bundle's world model, verifiers, plan and steering settings (skipped
             without it).
+        bundle_base: with ``use_bundle``, the vision-only methods steer the bundle's own base policy; false:
+            the one the ``base`` stage trained here, with the bundle's other parts and settings as the
+            ``*_vt`` methods (a new base policy, e.g. another augmentation, under the shipped steering).
         candidate_episodes / candidate_val_episodes / candidate_seed: the ``candidates`` stage records
             candidate sets with the bundle, validation episodes on seeds ``candidate_seed`` + 0.. and
             training episodes after them (apart from the evaluations' 100000+ and the benchmarks' 200000+).
@@ -189,6 +192,7 @@ class ExperimentConfig:
     bundle_dir: str = ""
     bundle_dtype: str = "float16"
     use_bundle: bool = False
+    bundle_base: bool = True
     candidate_episodes: int = 30
     candidate_val_episodes: int = 10
     candidate_seed: int = 300010
@@ -834,7 +838,7 @@ class TaskRun:
     def whole_bundle(self, variant: str) -> bool:
         """Whether an evaluation of a method on ``variant``'s base policy loads the bundle whole (its own,
         vision-only base)."""
-        return self.cfg.use_bundle and variant == "base"
+        return self.cfg.use_bundle and variant == "base" and self.cfg.bundle_base
 
     def eval_command(self, method: str, goal: str, out: Path) -> list[str]:
         mode, horizon, variant = METHODS[method]

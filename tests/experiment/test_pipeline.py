@@ -308,6 +308,18 @@ def test_a_bundle_steers_the_visuo_tactile_base_trained_beside_it(tmp_path, monk
     assert not any("world_model_path" in a for a in tr.eval_command("base_vt", "orange", tmp_path / "out"))
     assert f"--policy.path={bundle}" in tr.eval_command("vital", "orange", tmp_path / "out")
 
+    # bundle_base=false: the vision-only base trained here, under the bundle's steering
+    cfg.bundle_base = False
+    jobs.clear()
+    with caplog.at_level("WARNING"):
+        tr.stage_eval()
+    assert len(jobs) == 4 and "skipping vital on wipe: no base checkpoint" in caplog.text
+    tr.base_checkpoint("base").mkdir(parents=True)
+    cmd = tr.eval_command("vital", "orange", tmp_path / "out")
+    assert not any(a.startswith("--policy.path") for a in cmd)
+    assert f"--policy.base_policy_path={tr.base_checkpoint('base')}" in cmd
+    assert f"--policy.world_model_path={bundle / 'world_model'}" in cmd and "--policy.edit_steps=2" in cmd
+
 
 def test_mean_by_step_keeps_the_last_value_of_an_episode_that_ended_early():
     episodes = [
