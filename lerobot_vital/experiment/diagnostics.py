@@ -1132,8 +1132,7 @@ def coverage_episode(env, policy, pre, post, seed: int, goal: str) -> dict:
     task = env.unwrapped.task_logic
     if task.name != "wipe":
         raise ValueError(f"coverage_episode: task {task.name!r} has no marks (use wipe)")
-    rec: dict = {"initial": None, "swept": None, "last_press": None, "off_after": 0, "hover": []}
-    start = policy.base.config.n_obs_steps - 1 if hasattr(policy, "base") else 0
+    rec: dict = {"swept": np.zeros(len(task.cells), bool), "last_press": None, "off_after": 0, "hover": []}
 
     def on_steer(prefix: list[np.ndarray], steering: dict, info: dict) -> None:
         # held above the board after having pressed: would the candidates bring the eraser back down?
@@ -1141,11 +1140,8 @@ def coverage_episode(env, policy, pre, post, seed: int, goal: str) -> dict:
         gap = float(task.object_pos()[2] - scene.ERASER_HALF[2] - scene.BOARD_TOP)
         if rec["last_press"] is None or not task.grasped or gap < 0.002 or result.candidates is None:
             return
-        n = result.actions.shape[1]
-        descent = [
-            -float(to_raw_actions(post, result.candidates[i : i + 1, start : start + n])[:, 2].sum())
-            for i in range(result.candidates.shape[0])
-        ]
+        chunks = policy.sampler.executed(result.candidates)  # (N, n_action_steps, A)
+        descent = [-float(to_raw_actions(post, chunks[i : i + 1])[:, 2].sum()) for i in range(len(chunks))]
         reaches = [d * MAX_DELTA_POS >= gap for d in descent]
         rec["hover"].append(
             {
@@ -1157,8 +1153,6 @@ def coverage_episode(env, policy, pre, post, seed: int, goal: str) -> dict:
         )
 
     def stop(step: int, info: dict) -> bool:
-        if rec["initial"] is None:  # nothing can be erased before the eraser is carried to the board
-            rec["initial"], rec["swept"] = task.initial_ink_map.copy(), np.zeros(len(task.cells), bool)
         force = float(env.unwrapped.contact.pair_force["board"])
         if force > task.ERASE_THRESHOLD:
             rec["swept"][task.cells_under_eraser()] = True
@@ -1189,10 +1183,10 @@ def coverage_episode(env, policy, pre, post, seed: int, goal: str) -> dict:
         "left_inside_pressed_box_pct": None,
         "off_board_after_last_press": None,
     }
-    if task.first_side == 0 or rec["initial"] is None:
+    if task.first_side == 0:
         return out
     side = 0 if task.first_side > 0 else 1
-    ink0, ink1, swept = rec["initial"][side], task.ink[side], rec["swept"]
+    ink0, ink1, swept = task.initial_ink_map[side], task.ink[side], rec["swept"]
     on_side = np.sign(task.cells[:, 1]) == task.first_side
     inked = ink0 > 0.02
     frame = np.array([100.0, 100.0 * task.first_side])  # cm, y positive away from the board's middle

@@ -222,6 +222,7 @@ class SteeredPartialWiper(ExpertPolicy):
     def __init__(self, env, **kwargs):
         super().__init__(env, "partial", **kwargs)
         self.last_steering, self._step = None, 0
+        self.sampler = SimpleNamespace(executed=lambda horizon: horizon[:, :8])  # a sampler's executed part
 
     def reset(self):
         super().reset()
