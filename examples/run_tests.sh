@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Install the project into ./.venv and run the test suite (what CI runs).
 source "$(dirname "$0")/_python.sh"
-.venv/bin/ruff check lerobot_vital lerobot_policy_vital tests benchmarks
+.venv/bin/ruff check lerobot_vital lerobot_policy_vital tests benchmarks examples
 set +e
 .venv/bin/python -m pytest -q "$@"
 rc=$?
