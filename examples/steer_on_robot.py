@@ -28,25 +28,15 @@ def load(policy_path: str, mode: str, device: str):
     """The steered policy with the base policy's pre/post-processors (normalisation of observations and
     un-normalisation of actions), as ``lerobot-eval --policy.path`` loads them."""
     from lerobot.configs.policies import PreTrainedConfig
-    from lerobot.policies.factory import make_pre_post_processors
 
-    from lerobot_vital import VitalSteeredPolicy
+    from lerobot_vital.scripts.record_sim import load_policy
 
     if not (Path(policy_path) / "config.json").is_file():
         raise FileNotFoundError(f"--policy_path {policy_path}: no config.json (not a saved steered policy)")
-    config = PreTrainedConfig.from_pretrained(policy_path)
-    if config.type != "vital_steered":
-        raise ValueError(f"--policy_path {policy_path}: a {config.type!r} policy, expected 'vital_steered'")
-    config.device = device
-    config.mode = mode
-    policy = VitalSteeredPolicy.from_pretrained(policy_path, config=config)
-    policy.eval()
-    pre, post = make_pre_post_processors(
-        policy_cfg=config,
-        pretrained_path=policy_path,
-        preprocessor_overrides={"device_processor": {"device": device}},
-    )
-    return policy, pre, post
+    kind = PreTrainedConfig.from_pretrained(policy_path).type
+    if kind != "vital_steered":
+        raise ValueError(f"--policy_path {policy_path}: a {kind!r} policy, expected 'vital_steered'")
+    return load_policy(policy_path, device, mode=mode)
 
 
 def to_batch(frames: dict[str, np.ndarray], state: np.ndarray, instruction: str) -> dict:
