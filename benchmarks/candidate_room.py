@@ -1,0 +1,187 @@
+"""How much room do a base policy's candidates leave the visual selection? Offline, on recorded candidate sets.
+
+Reads directories written by ``lerobot-vital-record-candidates`` (per episode ``seed_<seed>.npz`` with every
+steering step's candidates' real progress at the end of the lookahead, and ``episodes.jsonl`` with the
+outcomes). With the simulator's progress picking the anchors (``--scorer=progress``) every step's choice is
+already the best of the candidates, so a step where the candidates' progress spreads by less than
+``--tolerance`` is one where no candidate does more than the least of them: on wiping, past the hold
+progress (the eraser over the commanded marks), none erases more ink. Reported per directory: completed
+and visual successes, the task-stage steps (candidates above the hold progress and below 1), the share of
+them with no room, the median spread, and for each episode that failed on the commanded side the run of
+steps with no room that ended it (steering steps, each ``n_action_steps`` env steps).
+
+    python benchmarks/candidate_room.py --candidates <dir>,<dir> <dir> --names n10 n20 \\
+        --out benchmarks/results/diagnostics/candidate_room_wipe.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from lerobot_vital.experiment.diagnostics import goal_hold_progress, print_markdown_table, write_json
+
+
+def episode_room(progress: np.ndarray, hold: float, tolerance: float) -> dict:
+    """One episode's (steps, N) candidate progress -> its stage steps, those with no room, the spreads and
+    the run of no-room steps at its end."""
+    progress = np.asarray(progress, dtype=float)
+    if progress.ndim != 2:
+        raise ValueError(f"progress: expected (steps, candidates), got shape {progress.shape}")
+    low = progress.min(axis=1)
+    spread = progress.max(axis=1) - low
+    stage = (low > hold) & (low < 1.0)
+    no_room = stage & (spread < tolerance)
+    final_run = 0
+    for flag in no_room[::-1]:
+        if not flag:
+            break
+        final_run += 1
+    return {
+        "stage_steps": int(stage.sum()),
+        "no_room_steps": int(no_room.sum()),
+        "spreads": spread[stage].tolist(),
+        "final_no_room_run": final_run,
+    }
+
+
+def directory_episodes(directory: Path, tolerance: float, stage_margin: float) -> tuple[str, int, list[dict]]:
+    """(task, N, per-episode room) of one ``lerobot-vital-record-candidates`` output directory."""
+    outcomes_file = directory / "episodes.jsonl"
+    if not outcomes_file.is_file():
+        raise FileNotFoundError(
+            f"--candidates {directory}: no episodes.jsonl (not a record-candidates output)"
+        )
+    outcomes = {}
+    for line in outcomes_file.read_text().splitlines():
+        if line.strip():
+            row = json.loads(line)
+            outcomes[int(row["seed"])] = row
+    config_file = directory / "record_config.json"
+    task = json.loads(config_file.read_text()).get("task", "wipe") if config_file.is_file() else "wipe"
+    hold = (goal_hold_progress(task) or 0.0) + stage_margin
+    episodes, num_candidates = [], 0
+    for path in sorted(directory.glob("seed_*[0-9].npz")):
+        with np.load(path) as z:
+            if "progress" not in z:
+                raise KeyError(f"{path}: no 'progress' array")
+            seed = int(z["seed"][0])
+            num_candidates = int(z["progress"].shape[1])
+            room = episode_room(z["progress"], hold, tolerance)
+        if seed not in outcomes:
+            raise KeyError(f"{path}: seed {seed} has no line in {outcomes_file}")
+        episodes.append(
+            {"seed": seed, **{k: outcomes[seed][k] for k in ("is_success", "visual_success")}, **room}
+        )
+    if not episodes:
+        raise FileNotFoundError(f"--candidates {directory}: no seed_*.npz candidate sets")
+    return task, num_candidates, episodes
+
+
+def summarise(episodes: list[dict]) -> dict:
+    """Totals over episodes of :func:`episode_room` with their outcomes."""
+    stage = sum(e["stage_steps"] for e in episodes)
+    no_room = sum(e["no_room_steps"] for e in episodes)
+    spreads = [s for e in episodes for s in e["spreads"]]
+    stalled = [
+        e["final_no_room_run"]
+        for e in episodes
+        if e["visual_success"] and not e["is_success"] and e["stage_steps"] > 0
+    ]
+    return {
+        "episodes": len(episodes),
+        "completed": sum(bool(e["is_success"]) for e in episodes),
+        "visual": sum(bool(e["visual_success"]) for e in episodes),
+        "stage_steps": stage,
+        "no_room_steps": no_room,
+        "no_room_share": no_room / stage if stage else float("nan"),
+        "median_spread": float(np.median(spreads)) if spreads else float("nan"),
+        "failed_on_goal_side": len(stalled),
+        "final_no_room_runs": stalled,
+        "median_final_no_room_run": float(np.median(stalled)) if stalled else float("nan"),
+        "per_episode": [{k: v for k, v in e.items() if k != "spreads"} for e in episodes],
+    }
+
+
+def group_room(directories: list[Path], tolerance: float, stage_margin: float) -> dict:
+    """One table row: the episodes of several directories (e.g. two seed ranges recorded side by side)."""
+    tasks, sizes, episodes = set(), set(), []
+    for directory in directories:
+        task, n, eps = directory_episodes(directory, tolerance, stage_margin)
+        tasks.add(task)
+        sizes.add(n)
+        episodes += eps
+    if len(tasks) > 1 or len(sizes) > 1:
+        raise ValueError(f"--candidates {[str(d) for d in directories]}: mixes tasks {tasks} or N {sizes}")
+    episodes.sort(key=lambda e: e["seed"])
+    return {
+        "directories": [str(d) for d in directories],
+        "task": tasks.pop(),
+        "num_candidates": sizes.pop(),
+        **summarise(episodes),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "--candidates",
+        nargs="+",
+        required=True,
+        help="record-candidates output directories; one row each, or comma-separated directories per row",
+    )
+    parser.add_argument("--names", nargs="*", help="a row name per directory (default: the directory names)")
+    parser.add_argument("--tolerance", type=float, default=0.005, help="progress spread counted as no room")
+    parser.add_argument(
+        "--stage_margin",
+        type=float,
+        default=0.01,
+        help="progress above the hold progress the stage starts at",
+    )
+    parser.add_argument("--out", default=None, help="JSON output")
+    args = parser.parse_args()
+    names = args.names or [Path(d.split(",")[0]).name for d in args.candidates]
+    if len(names) != len(args.candidates):
+        raise ValueError(f"--names: {len(names)} names for {len(args.candidates)} --candidates directories")
+    rows, results = [], {}
+    for name, group in zip(names, args.candidates, strict=True):
+        r = group_room([Path(d) for d in group.split(",") if d], args.tolerance, args.stage_margin)
+        results[name] = r
+        rows.append(
+            [
+                name,
+                str(r["num_candidates"]),
+                f"{r['completed']} of {r['episodes']}",
+                str(r["visual"]),
+                str(r["stage_steps"]),
+                f"{r['no_room_steps']} ({100 * r['no_room_share']:.0f} %)",
+                f"{r['median_spread']:.3f}",
+                f"{r['failed_on_goal_side']}: {r['median_final_no_room_run']:g} ({r['final_no_room_runs']})",
+            ]
+        )
+    print_markdown_table(
+        [
+            "candidate sets",
+            "N",
+            "completed",
+            "visual",
+            "task-stage steps",
+            "no candidate above the least",
+            "median spread",
+            "failed on the commanded side: final no-room run, median (each)",
+        ],
+        rows,
+    )
+    if args.out:
+        write_json(
+            args.out, {"tolerance": args.tolerance, "stage_margin": args.stage_margin, "results": results}
+        )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,77 @@
+"""benchmarks/candidate_room.py: which steering steps leave the selection no room, on recorded candidate sets."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _bench():
+    spec = importlib.util.spec_from_file_location("candidate_room", ROOT / "benchmarks" / "candidate_room.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _record(directory: Path, episodes: dict[int, tuple[np.ndarray, bool, bool]]) -> Path:
+    directory.mkdir()
+    (directory / "record_config.json").write_text(json.dumps({"task": "wipe"}))
+    lines = []
+    for seed, (progress, success, visual) in episodes.items():
+        np.savez(directory / f"seed_{seed}.npz", progress=progress, seed=np.full(len(progress), seed))
+        lines.append(json.dumps({"seed": seed, "is_success": success, "visual_success": visual}))
+    (directory / "episodes.jsonl").write_text("\n".join(lines) + "\n")
+    return directory
+
+
+def test_episode_room_counts_the_stalled_erasing_steps_and_the_final_run():
+    bench = _bench()
+    progress = np.array(
+        [
+            [0.10, 0.20, 0.15],  # before the marks: not the stage
+            [0.40, 0.55, 0.45],  # erasing, the candidates differ
+            [0.60, 0.60, 0.601],  # erasing, none above the least
+            [0.70, 0.80, 0.75],
+            [0.90, 0.90, 0.90],  # the last two: no room
+            [0.90, 0.902, 0.90],
+        ]
+    )
+    room = bench.episode_room(progress, hold=0.31, tolerance=0.005)
+    assert room["stage_steps"] == 5
+    assert room["no_room_steps"] == 3
+    assert room["final_no_room_run"] == 2
+    assert room["spreads"] == pytest.approx([0.15, 0.001, 0.10, 0.0, 0.002])
+    with pytest.raises(ValueError, match="steps, candidates"):
+        bench.episode_room(np.zeros(4), 0.31, 0.005)
+
+
+def test_group_room_pools_directories_and_counts_only_failures_on_the_goal_side(tmp_path):
+    bench = _bench()
+    stall = np.array([[0.5, 0.6], [0.7, 0.7], [0.7, 0.7]])
+    done = np.array([[0.5, 0.9], [1.0, 1.0]])
+    wrong_side = np.array([[0.3, 0.3], [0.3, 0.3]])
+    a = _record(tmp_path / "a", {1: (stall, False, True), 2: (done, True, True)})
+    b = _record(tmp_path / "b", {3: (wrong_side, False, False)})
+    r = bench.group_room([a, b], tolerance=0.005, stage_margin=0.01)
+    assert r["num_candidates"] == 2 and r["episodes"] == 3
+    assert (r["completed"], r["visual"]) == (1, 2)
+    assert r["stage_steps"] == 4  # 3 of the stalled episode, 1 of the completed one (progress 1 is done)
+    assert r["no_room_steps"] == 2
+    assert r["final_no_room_runs"] == [2]  # the wrong-side episode never reached the marks
+    assert [e["seed"] for e in r["per_episode"]] == [1, 2, 3]
+
+
+def test_group_room_names_what_is_missing(tmp_path):
+    bench = _bench()
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(FileNotFoundError, match="episodes.jsonl"):
+        bench.group_room([empty], 0.005, 0.01)
+    a = _record(tmp_path / "a", {1: (np.array([[0.5, 0.6]]), False, True)})
+    (a / "episodes.jsonl").write_text(json.dumps({"seed": 9, "is_success": False, "visual_success": True}))
+    with pytest.raises(KeyError, match="seed 1 has no line"):
+        bench.group_room([a], 0.005, 0.01)
