@@ -103,6 +103,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--task", default="wipe", help="the simulated task (stand-in robot only)")
     parser.add_argument("--goal", default="orange", help="the simulated scene's goal (stand-in robot only)")
     args = parser.parse_args(argv)
+    if args.steps < 1:
+        parser.error(f"--steps must be at least 1, got {args.steps}")
 
     policy, pre, post = load(args.policy_path, args.mode, args.device)
     camera = policy.config.verifier_camera
