@@ -159,3 +159,15 @@ class ToyTactileVerifier(TactileVerifier):
 
     def embed_tactile(self, tactile_latent):
         return self.proj(tactile_latent.mean(dim=1))
+
+
+def load_script(relative_path: str):
+    """A script outside the package (``examples/``, ``benchmarks/``) imported as a module, by its path from
+    the repository root."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / relative_path
+    spec = importlib.util.spec_from_file_location(path.stem, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module

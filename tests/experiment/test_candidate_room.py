@@ -1,20 +1,15 @@
 """benchmarks/candidate_room.py: which steering steps leave the selection no room, on recorded candidate sets."""
 
-import importlib.util
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
-
-ROOT = Path(__file__).resolve().parents[2]
+from toys import load_script
 
 
 def _bench():
-    spec = importlib.util.spec_from_file_location("candidate_room", ROOT / "benchmarks" / "candidate_room.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("benchmarks/candidate_room.py")
 
 
 def _record(directory: Path, episodes: dict[int, tuple[np.ndarray, bool, bool]]) -> Path:

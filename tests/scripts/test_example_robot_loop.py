@@ -1,20 +1,17 @@
 """examples/steer_on_robot.py: the Python control loop the README shows for a robot runs on the shipped
 bundle and names what a robot's observation lacks."""
 
-import importlib.util
 from pathlib import Path
 
 import numpy as np
 import pytest
+from toys import load_script
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
 def _example():
-    spec = importlib.util.spec_from_file_location("steer_on_robot", ROOT / "examples" / "steer_on_robot.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("examples/steer_on_robot.py")
 
 
 def test_robot_loop_steers_a_chunk_every_eight_steps(capsys):
