@@ -23,6 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from lerobot_vital.experiment.diagnostics import goal_hold_progress, print_markdown_table, write_json
+from lerobot_vital.experiment.report import read_jsonl
+from lerobot_vital.verifiers.candidates import candidate_files
 
 
 def episode_room(progress: np.ndarray, hold: float, tolerance: float) -> dict:
@@ -55,16 +57,12 @@ def directory_episodes(directory: Path, tolerance: float, stage_margin: float) -
         raise FileNotFoundError(
             f"--candidates {directory}: no episodes.jsonl (not a record-candidates output)"
         )
-    outcomes = {}
-    for line in outcomes_file.read_text().splitlines():
-        if line.strip():
-            row = json.loads(line)
-            outcomes[int(row["seed"])] = row
+    outcomes = {int(row["seed"]): row for row in read_jsonl(outcomes_file)}
     config_file = directory / "record_config.json"
     task = json.loads(config_file.read_text()).get("task", "wipe") if config_file.is_file() else "wipe"
     hold = (goal_hold_progress(task) or 0.0) + stage_margin
     episodes, num_candidates = [], 0
-    for path in sorted(directory.glob("seed_*[0-9].npz")):
+    for path in candidate_files(directory):
         with np.load(path) as z:
             if "progress" not in z:
                 raise KeyError(f"{path}: no 'progress' array")
@@ -76,8 +74,6 @@ def directory_episodes(directory: Path, tolerance: float, stage_margin: float) -
         episodes.append(
             {"seed": seed, **{k: outcomes[seed][k] for k in ("is_success", "visual_success")}, **room}
         )
-    if not episodes:
-        raise FileNotFoundError(f"--candidates {directory}: no seed_*.npz candidate sets")
     return task, num_candidates, episodes
 
 

@@ -40,19 +40,18 @@ def load(policy_path: str, mode: str, device: str):
 
 
 def to_batch(frames: dict[str, np.ndarray], state: np.ndarray, instruction: str) -> dict:
-    """One LeRobot observation batch: each ``observation.images.<name>`` from an (H, W, 3) uint8 frame as
-    (1, 3, H, W) float in [0, 1], ``observation.state`` as (1, D) float, and the instruction as ``task``."""
-    batch: dict = {}
+    """One LeRobot observation batch, as ``lerobot-eval`` builds it from an env's observation: each
+    ``observation.images.<name>`` from an (H, W, 3) uint8 frame as (1, 3, H, W) float in [0, 1],
+    ``observation.state`` as (1, D) float, and the instruction as ``task``."""
+    from lerobot_vital.scripts.record_sim import observation_batch
+
     for name, frame in frames.items():
         if frame.ndim != 3 or frame.shape[-1] != 3 or frame.dtype != np.uint8:
             raise ValueError(
                 f"camera {name!r}: expected an (H, W, 3) uint8 frame, got {frame.shape} {frame.dtype}"
             )
-        image = torch.from_numpy(np.ascontiguousarray(frame)).permute(2, 0, 1).float() / 255.0
-        batch[f"observation.images.{name}"] = image[None]
-    batch["observation.state"] = torch.as_tensor(state, dtype=torch.float32)[None]
-    batch["task"] = [instruction]
-    return batch
+    state = np.asarray(state, dtype=np.float32)
+    return observation_batch({"pixels": dict(frames), "agent_pos": state}, instruction)
 
 
 def check_inputs(policy, batch: dict) -> None:
