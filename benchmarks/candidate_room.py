@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from lerobot_vital.experiment.diagnostics import goal_hold_progress, print_markdown_table, write_json
-from lerobot_vital.experiment.report import read_jsonl
+from lerobot_vital.experiment.report import PAIRED_KEYS, paired_differences, read_jsonl
 from lerobot_vital.verifiers.candidates import candidate_files
 
 
@@ -71,9 +71,8 @@ def directory_episodes(directory: Path, tolerance: float, stage_margin: float) -
             room = episode_room(z["progress"], hold, tolerance)
         if seed not in outcomes:
             raise KeyError(f"{path}: seed {seed} has no line in {outcomes_file}")
-        episodes.append(
-            {"seed": seed, **{k: outcomes[seed][k] for k in ("is_success", "visual_success")}, **room}
-        )
+        outcome = {k: outcomes[seed][k] for k in PAIRED_KEYS if k in outcomes[seed]}
+        episodes.append({"seed": seed, **outcome, **room})
     return task, num_candidates, episodes
 
 
@@ -121,6 +120,11 @@ def group_room(directories: list[Path], tolerance: float, stage_margin: float) -
     }
 
 
+def by_seed(row: dict) -> dict[tuple, dict]:
+    """A row's episodes keyed as :func:`~lerobot_vital.experiment.report.paired_differences` pairs them."""
+    return {(e["seed"],): e for e in row["per_episode"]}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -138,6 +142,11 @@ def main() -> None:
         type=float,
         default=0.01,
         help="progress above the hold progress the stage starts at",
+    )
+    parser.add_argument(
+        "--paired_against",
+        default=None,
+        help="a row name: every other row's outcomes paired episode by episode (by seed) against it",
     )
     parser.add_argument("--out", default=None, help="JSON output")
     args = parser.parse_args()
@@ -160,6 +169,13 @@ def main() -> None:
                 f"{r['failed_on_goal_side']}: {r['median_final_no_room_run']:g} ({r['final_no_room_runs']})",
             ]
         )
+    if args.paired_against is not None:
+        if args.paired_against not in results:
+            raise ValueError(f"--paired_against {args.paired_against!r}: not one of --names {names}")
+        reference = by_seed(results[args.paired_against])
+        for name, r in results.items():
+            if name != args.paired_against:
+                r[f"paired_against_{args.paired_against}"] = paired_differences(reference, by_seed(r))
     print_markdown_table(
         [
             "candidate sets",
@@ -173,6 +189,21 @@ def main() -> None:
         ],
         rows,
     )
+    paired = [
+        (name, r[f"paired_against_{args.paired_against}"])
+        for name, r in results.items()
+        if f"paired_against_{args.paired_against}" in r
+    ]
+    if paired:
+        keys = [k for k in PAIRED_KEYS if k in paired[0][1]]
+        print(f"\npaired against {args.paired_against} (percentage points, by seed):")
+        print_markdown_table(
+            ["candidate sets", "n", *keys],
+            [
+                [name, str(d["n"]), *(f"{d[k]['diff']:+.1f} ± {d[k]['diff_se']:.1f}" for k in keys)]
+                for name, d in paired
+            ],
+        )
     if args.out:
         write_json(
             args.out, {"tolerance": args.tolerance, "stage_margin": args.stage_margin, "results": results}

@@ -70,3 +70,17 @@ def test_group_room_names_what_is_missing(tmp_path):
     (a / "episodes.jsonl").write_text(json.dumps({"seed": 9, "is_success": False, "visual_success": True}))
     with pytest.raises(KeyError, match="seed 1 has no line"):
         bench.group_room([a], 0.005, 0.01)
+
+
+def test_rows_pair_episode_by_episode_on_their_seeds(tmp_path):
+    from lerobot_vital.experiment.report import paired_differences
+
+    bench = _bench()
+    one = np.array([[0.5, 0.6]])
+    a = _record(tmp_path / "a", {1: (one, False, True), 2: (one, True, True)})
+    b = _record(tmp_path / "b", {1: (one, True, True), 2: (one, True, False)})
+    ra, rb = (bench.group_room([d], 0.005, 0.01) for d in (a, b))
+    d = paired_differences(bench.by_seed(ra), bench.by_seed(rb))
+    assert d["n"] == 2
+    assert d["is_success"]["diff"] == pytest.approx(50.0)
+    assert d["visual_success"]["diff"] == pytest.approx(-50.0)
