@@ -186,7 +186,7 @@ def lookahead_outcome(
         history = {k: torch.stack([b[k] for b in batches], dim=1) for k in sampler.input_keys}
         with torch.inference_mode():
             cond = sampler.global_cond(history)
-            second = sampler.sample(cond, sampler.randn(1, gen, cond.device, cond.dtype))
+            second = sampler.sample(cond, sampler.randn(1, gen, cond.device, cond.dtype), gen)
         second_actions = to_raw_actions(post, sampler.executed(second))
         branch = execute(env, second_actions, first.infos[-1])
         executed.append(second_actions[: len(branch.infos)])

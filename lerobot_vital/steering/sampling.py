@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import torch
+from diffusers import DDIMScheduler
 from torch import Tensor
 
 OBS_IMAGES = "observation.images"
@@ -14,9 +15,16 @@ class DiffusionSampler:
 
     Observation histories are dicts of normalised tensors ``key -> (B, n_obs_steps, ...)`` holding the
     policy's image keys and ``observation.state``.
+
+    ``eta`` is the stochasticity of the DDIM updates (Song et al., 2021): 0 samples with the policy's own
+    ``conditional_sample`` (LeRobot's deterministic DDIM, the samples differing by their initial noise
+    only); eta > 0 adds fresh noise at every update, drawn from the caller's generator (1 is DDPM-like
+    ancestral sampling on the same timesteps), so candidates from one conditioning spread further.
     """
 
-    def __init__(self, policy) -> None:
+    def __init__(self, policy, eta: float = 0.0) -> None:
+        if eta < 0:
+            raise ValueError(f"eta must be >= 0, got {eta}")
         self.policy = policy
         self.model = policy.diffusion  # DiffusionModel
         cfg = policy.config
@@ -28,6 +36,10 @@ class DiffusionSampler:
         self.num_inference_steps: int = self.model.num_inference_steps
         #: first executed index inside a sampled horizon (LeRobot's convention)
         self.start: int = cfg.n_obs_steps - 1
+        self.eta = float(eta)
+        self._ddim: DDIMScheduler | None = None
+        if self.eta > 0:
+            self._ddim = DDIMScheduler.from_config(dict(self.model.noise_scheduler.config))
 
     @property
     def input_keys(self) -> list[str]:
@@ -40,9 +52,20 @@ class DiffusionSampler:
             batch[OBS_IMAGES] = torch.stack([history[k] for k in self.image_keys], dim=-4)
         return self.model._prepare_global_conditioning(batch)
 
-    def sample(self, global_cond: Tensor, noise: Tensor) -> Tensor:
-        """One batched call of the base sampler. global_cond (M, G), noise (M, T, A) -> (M, T, A)."""
-        return self.model.conditional_sample(noise.shape[0], global_cond=global_cond, noise=noise)
+    def sample(self, global_cond: Tensor, noise: Tensor, generator: torch.Generator | None = None) -> Tensor:
+        """One batched call of the base sampler. global_cond (M, G), noise (M, T, A) -> (M, T, A).
+        ``generator`` draws the per-update noise where ``eta`` > 0 (unused otherwise)."""
+        if self._ddim is None:
+            return self.model.conditional_sample(noise.shape[0], global_cond=global_cond, noise=noise)
+        scheduler, sample = self._ddim, noise
+        scheduler.set_timesteps(self.model.num_inference_steps)
+        for t in scheduler.timesteps:
+            eps = self.unet(
+                sample, torch.full(sample.shape[:1], t, dtype=torch.long, device=sample.device), global_cond
+            )
+            fresh = self.randn(sample.shape[0], generator, sample.device, sample.dtype)
+            sample = scheduler.step(eps, t, sample, eta=self.eta, variance_noise=fresh).prev_sample
+        return sample
 
     def unet(self, sample: Tensor, timestep: Tensor, global_cond: Tensor) -> Tensor:
         return self.model.unet(sample, timestep, global_cond=global_cond)

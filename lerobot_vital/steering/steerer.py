@@ -230,7 +230,7 @@ class Steerer:
         Returns the sampled horizons (B * N, T, A) and the imagined latents after each chunk."""
         n = self.num_candidates
         with timer.stage("sampling"):
-            first = self.sampler.sample(global_cond.repeat_interleave(n, dim=0), noise)
+            first = self.sampler.sample(global_cond.repeat_interleave(n, dim=0), noise, generator)
         if self.world_model is None or num_chunks == 0:
             return first, []
         with timer.stage("interleaving"):
@@ -275,7 +275,8 @@ class Steerer:
                     decoded = self.world_model.decode(z, keys=self.sampler.image_keys)
                     obs = self.codec.normalize({**decoded, STATE_KEY: z[STATE_KEY]})
                     hist = {k: torch.cat([hist[k][:, 1:], obs[k].unsqueeze(1)], dim=1) for k in hist}
-                    chunk = self.sampler.executed(self.sampler.sample(self.sampler.global_cond(hist), fresh))
+                    cond = self.sampler.global_cond(hist)
+                    chunk = self.sampler.executed(self.sampler.sample(cond, fresh, generator))
             z = self.world_model.step(z, self.codec.unnormalize_action(chunk))
             imagined.append(z)
         return imagined
@@ -325,7 +326,7 @@ class Steerer:
 
         if mode == "base":
             with timer.stage("sampling"):
-                actions = self.sampler.sample(global_cond, noise)
+                actions = self.sampler.sample(global_cond, noise, generator)
             return SteeringResult(actions=sel(actions), chosen=[0] * batch)
 
         # without a visual lookahead, a separate tactile world model does all the imagining: the world model

@@ -565,3 +565,44 @@ def test_a_tactile_world_model_drives_the_tactile_stage_and_leaves_the_lookahead
 
     with pytest.raises(ValueError, match="tactile_world_model_path.*must match"):
         _policy(tiny_policy_dir, tactile_world_model=ToyWorldModel(block_size=4))
+
+
+def test_sampling_eta_spreads_candidates_from_one_noise_draw(tiny_policy_dir):
+    from lerobot_vital.steering.sampling import DiffusionSampler
+
+    base = _policy(tiny_policy_dir, mode="base").base
+    cond = DiffusionSampler(base).global_cond(_history()).repeat(4, 1)
+    noise = torch.randn(1, 16, 7, generator=torch.Generator().manual_seed(1)).repeat(4, 1, 1)
+    lerobots = DiffusionSampler(base).sample(cond, noise)
+    # eta -> 0 is LeRobot's own DDIM sampler, step for step
+    nearly = DiffusionSampler(base, eta=1e-6).sample(cond, noise, torch.Generator().manual_seed(2))
+    assert torch.allclose(nearly, lerobots, atol=1e-4)
+    assert torch.equal(lerobots[0], lerobots[3])  # same conditioning and noise: the same chunk
+    stochastic = DiffusionSampler(base, eta=1.0)
+    spread = stochastic.sample(cond, noise, torch.Generator().manual_seed(2))
+    assert (spread[0] - spread[3]).abs().max() > 1e-3  # fresh noise at every update tells them apart
+    again = stochastic.sample(cond, noise, torch.Generator().manual_seed(2))
+    assert torch.equal(spread, again)  # drawn from the steering generator: reproducible
+    with pytest.raises(ValueError, match="eta"):
+        DiffusionSampler(base, eta=-0.5)
+
+
+def _history() -> dict:
+    """One normalised observation as a (B, n_obs_steps, ...) history."""
+    batch = _batch()
+    return {k: batch[k][:, None] for k in (FRONT, WRIST, "observation.state")}
+
+
+def test_sampling_eta_runs_seeded_in_every_sampling_mode(tiny_policy_dir):
+    for mode in ("base", "visual_lookahead", "vital"):
+        chunks = [
+            _policy(tiny_policy_dir, mode=mode, num_candidates=3, sampling_eta=1.0).predict_action_chunk(
+                _batch()
+            )
+            for _ in range(2)
+        ]
+        assert torch.equal(*chunks), mode  # the per-update noise comes from the seeded steering generator
+        plain = _policy(tiny_policy_dir, mode=mode, num_candidates=3).predict_action_chunk(_batch())
+        assert not torch.allclose(plain, chunks[0], atol=1e-4), mode  # and it changes what is sampled
+    with pytest.raises(ValueError, match="policy.sampling_eta"):
+        VitalSteeredConfig(base_policy_path=str(tiny_policy_dir), sampling_eta=1.5, push_to_hub=False)

@@ -88,6 +88,11 @@ class VitalSteeredConfig(PreTrainedConfig):
             cost of the later chunks.
         num_inference_steps: DDIM steps for the base sampler and the edit schedule; None keeps the base
             policy's own setting.
+        sampling_eta: stochasticity of the DDIM updates of every chunk the steered policy samples from the
+            base policy (candidates, the lookahead's later chunks, the base mode's chunk; not tactile
+            guidance's guided denoising nor the edit). 0 (the paper, LeRobot's sampler) draws noise once per
+            chunk, so candidates differ by their initial noise only; eta > 0 adds fresh noise at every DDIM
+            update from the steering generator (1: DDPM-like ancestral sampling), spreading the candidates.
         seed: seed of the steering noise; the k-th ``reset()`` after construction (lerobot-eval resets
             before every episode) re-seeds it with ``seed + k``, so a run is reproducible and its episodes
             draw different noise. None draws from torch's global generator.
@@ -118,6 +123,7 @@ class VitalSteeredConfig(PreTrainedConfig):
     lookahead_actions: str = "requery"
     lookahead_draws: int = 1
     num_inference_steps: int | None = None
+    sampling_eta: float = 0.0
 
     seed: int | None = 0
     trace_path: str | None = None
@@ -161,6 +167,8 @@ class VitalSteeredConfig(PreTrainedConfig):
             raise ValueError(
                 f"policy.phase_switch_on={self.phase_switch_on!r} is not one of {list(PHASE_SWITCH_SOURCES)}"
             )
+        if not 0.0 <= self.sampling_eta <= 1.0:
+            raise ValueError(f"policy.sampling_eta must be in [0, 1], got {self.sampling_eta}")
         if not 0.0 <= self.phase_threshold <= 1.0:
             raise ValueError(f"policy.phase_threshold must be in [0, 1], got {self.phase_threshold}")
 

@@ -155,7 +155,7 @@ class VitalSteeredPolicy(PreTrainedPolicy):
         if not normalizers:
             raise ValueError(f"policy.base_policy_path={config.base_policy_path!r}: no normalizer step saved")
         self.codec = PolicyCodec.from_normalizer_step(normalizers[0])
-        self.sampler = DiffusionSampler(self.base)
+        self.sampler = DiffusionSampler(self.base, eta=config.sampling_eta)
 
         self.world_model = world_model or (
             _load_component("world_model", config.world_model_path) if config.needs_world_model else None
