@@ -567,6 +567,12 @@ def test_a_tactile_world_model_drives_the_tactile_stage_and_leaves_the_lookahead
         _policy(tiny_policy_dir, tactile_world_model=ToyWorldModel(block_size=4))
 
 
+def _history() -> dict:
+    """One normalised observation as a (B, n_obs_steps, ...) history."""
+    batch = _batch()
+    return {k: batch[k][:, None] for k in (FRONT, WRIST, "observation.state")}
+
+
 def test_sampling_eta_spreads_candidates_from_one_noise_draw(tiny_policy_dir):
     from lerobot_vital.steering.sampling import DiffusionSampler
 
@@ -585,12 +591,6 @@ def test_sampling_eta_spreads_candidates_from_one_noise_draw(tiny_policy_dir):
     assert torch.equal(spread, again)  # drawn from the steering generator: reproducible
     with pytest.raises(ValueError, match="eta"):
         DiffusionSampler(base, eta=-0.5)
-
-
-def _history() -> dict:
-    """One normalised observation as a (B, n_obs_steps, ...) history."""
-    batch = _batch()
-    return {k: batch[k][:, None] for k in (FRONT, WRIST, "observation.state")}
 
 
 def test_sampling_eta_runs_seeded_in_every_sampling_mode(tiny_policy_dir):
