@@ -7,8 +7,10 @@ already the best of the candidates, so a step where the candidates' progress spr
 ``--tolerance`` is one where no candidate does more than the least of them: on wiping, past the hold
 progress (the eraser over the commanded marks), none erases more ink. Reported per directory: completed
 and visual successes, the task-stage steps (candidates above the hold progress and below 1), the share of
-them with no room, the median spread, and for each episode that failed on the commanded side the run of
-steps with no room that ended it (steering steps, each ``n_action_steps`` env steps).
+them with no room, the median spread, how far apart the candidates' lookaheads end (the mean distance
+between two candidates' final tool positions, where the sets keep the final state), and for each episode
+that failed on the commanded side the run of steps with no room that ended it (steering steps, each
+``n_action_steps`` env steps).
 
     python benchmarks/candidate_room.py --candidates <dir>,<dir> <dir> --names n10 n20 \\
         --out benchmarks/results/diagnostics/candidate_room_wipe.json
@@ -26,13 +28,34 @@ from lerobot_vital.experiment.diagnostics import goal_hold_progress, print_markd
 from lerobot_vital.experiment.report import PAIRED_KEYS, paired_differences, read_jsonl
 from lerobot_vital.verifiers.candidates import candidate_files
 
+#: the final state of each candidate's lookahead in a candidate set; its first three entries are the tool
+#: position (m)
+END_STATE = "end.observation.state"
 
-def episode_room(progress: np.ndarray, hold: float, tolerance: float) -> dict:
+
+def mean_pairwise_distance(points: np.ndarray) -> float:
+    """(N, D) -> the mean Euclidean distance over the N * (N - 1) ordered pairs of distinct points."""
+    n = len(points)
+    if n < 2:
+        return float("nan")
+    distances = np.linalg.norm(points[:, None] - points[None], axis=-1)
+    return float(distances.sum() / (n * (n - 1)))
+
+
+def episode_room(
+    progress: np.ndarray, hold: float, tolerance: float, end_positions: np.ndarray | None = None
+) -> dict:
     """One episode's (steps, N) candidate progress -> its stage steps, those with no room, the spreads and
-    the run of no-room steps at its end."""
+    the run of no-room steps at its end; with ``end_positions`` (steps, N, 3), also how far apart the
+    candidates end at the stage steps (m, one mean pairwise distance per step)."""
     progress = np.asarray(progress, dtype=float)
     if progress.ndim != 2:
         raise ValueError(f"progress: expected (steps, candidates), got shape {progress.shape}")
+    if end_positions is not None and np.shape(end_positions)[:2] != progress.shape:
+        raise ValueError(
+            f"end_positions: expected ({progress.shape[0]}, {progress.shape[1]}, 3), got "
+            f"{np.shape(end_positions)}"
+        )
     low = progress.min(axis=1)
     spread = progress.max(axis=1) - low
     stage = (low > hold) & (low < 1.0)
@@ -42,10 +65,18 @@ def episode_room(progress: np.ndarray, hold: float, tolerance: float) -> dict:
         if not flag:
             break
         final_run += 1
+    ends = (
+        []
+        if end_positions is None
+        else [
+            mean_pairwise_distance(np.asarray(end_positions[i], dtype=float)) for i in np.flatnonzero(stage)
+        ]
+    )
     return {
         "stage_steps": int(stage.sum()),
         "no_room_steps": int(no_room.sum()),
         "spreads": spread[stage].tolist(),
+        "end_distances": ends,
         "final_no_room_run": final_run,
     }
 
@@ -68,7 +99,8 @@ def directory_episodes(directory: Path, tolerance: float, stage_margin: float) -
                 raise KeyError(f"{path}: no 'progress' array")
             seed = int(z["seed"][0])
             num_candidates = int(z["progress"].shape[1])
-            room = episode_room(z["progress"], hold, tolerance)
+            ends = z[END_STATE][..., :3] if END_STATE in z else None
+            room = episode_room(z["progress"], hold, tolerance, ends)
         if seed not in outcomes:
             raise KeyError(f"{path}: seed {seed} has no line in {outcomes_file}")
         outcome = {k: outcomes[seed][k] for k in PAIRED_KEYS if k in outcomes[seed]}
@@ -81,6 +113,7 @@ def summarise(episodes: list[dict]) -> dict:
     stage = sum(e["stage_steps"] for e in episodes)
     no_room = sum(e["no_room_steps"] for e in episodes)
     spreads = [s for e in episodes for s in e["spreads"]]
+    ends = [d for e in episodes for d in e["end_distances"]]
     stalled = [
         e["final_no_room_run"]
         for e in episodes
@@ -94,10 +127,13 @@ def summarise(episodes: list[dict]) -> dict:
         "no_room_steps": no_room,
         "no_room_share": no_room / stage if stage else float("nan"),
         "median_spread": float(np.median(spreads)) if spreads else float("nan"),
+        "mean_end_distance_m": float(np.mean(ends)) if ends else float("nan"),
         "failed_on_goal_side": len(stalled),
         "final_no_room_runs": stalled,
         "median_final_no_room_run": float(np.median(stalled)) if stalled else float("nan"),
-        "per_episode": [{k: v for k, v in e.items() if k != "spreads"} for e in episodes],
+        "per_episode": [
+            {k: v for k, v in e.items() if k not in ("spreads", "end_distances")} for e in episodes
+        ],
     }
 
 
@@ -166,6 +202,7 @@ def main() -> None:
                 str(r["stage_steps"]),
                 f"{r['no_room_steps']} ({100 * r['no_room_share']:.0f} %)",
                 f"{r['median_spread']:.3f}",
+                f"{100 * r['mean_end_distance_m']:.2f}",
                 f"{r['failed_on_goal_side']}: {r['median_final_no_room_run']:g} ({r['final_no_room_runs']})",
             ]
         )
@@ -185,6 +222,7 @@ def main() -> None:
             "task-stage steps",
             "no candidate above the least",
             "median spread",
+            "candidates' final tool positions apart (cm, mean)",
             "failed on the commanded side: final no-room run, median (each)",
         ],
         rows,

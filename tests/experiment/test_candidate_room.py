@@ -44,6 +44,20 @@ def test_episode_room_counts_the_stalled_erasing_steps_and_the_final_run():
         bench.episode_room(np.zeros(4), 0.31, 0.005)
 
 
+def test_episode_room_measures_how_far_apart_the_candidates_end_at_the_stage_steps():
+    bench = _bench()
+    progress = np.array([[0.1, 0.2, 0.3], [0.5, 0.6, 0.7]])  # only the second step is in the stage
+    ends = np.zeros((2, 3, 3))
+    ends[0, :, 0] = [0.0, 5.0, 9.0]  # before the stage: not counted
+    ends[1, :, 0] = [0.0, 0.03, 0.0]
+    ends[1, :, 1] = [0.0, 0.0, 0.04]  # distances 0.03, 0.04 and 0.05 between the three
+    room = bench.episode_room(progress, hold=0.31, tolerance=0.005, end_positions=ends)
+    assert room["end_distances"] == pytest.approx([0.04])
+    assert bench.episode_room(progress, 0.31, 0.005)["end_distances"] == []
+    with pytest.raises(ValueError, match="end_positions"):
+        bench.episode_room(progress, 0.31, 0.005, end_positions=np.zeros((2, 4, 3)))
+
+
 def test_group_room_pools_directories_and_counts_only_failures_on_the_goal_side(tmp_path):
     bench = _bench()
     stall = np.array([[0.5, 0.6], [0.7, 0.7], [0.7, 0.7]])
