@@ -653,7 +653,8 @@ def spearman(a, b) -> float:
 def component_overrides(args) -> dict:
     """Policy-config overrides from a benchmark's ``--world_model``, ``--visual_verifier`` and
     ``--tactile_verifier`` (absolute paths), ``--verifier_camera`` (the camera the visual verifier scores),
-    ``--lookahead_noise``, ``--lookahead_actions`` and ``--lookahead_draws``."""
+    ``--lookahead_noise``, ``--lookahead_actions``, ``--lookahead_draws`` and ``--sampling_eta`` (each
+    only where given)."""
     given = {
         "world_model_path": args.world_model,
         "visual_verifier_path": args.visual_verifier,
@@ -662,8 +663,8 @@ def component_overrides(args) -> dict:
     overrides = {k: str(Path(v).resolve()) for k, v in given.items() if v}
     if args.verifier_camera:
         overrides["verifier_camera"] = args.verifier_camera
-    for key in ("lookahead_noise", "lookahead_actions", "lookahead_draws"):
-        if getattr(args, key):
+    for key in ("lookahead_noise", "lookahead_actions", "lookahead_draws", "sampling_eta"):
+        if getattr(args, key, None) is not None:
             overrides[key] = getattr(args, key)
     return overrides
 
@@ -681,6 +682,7 @@ def write_results(args, seconds: float, episodes: list, summary: dict, steps: li
         "lookahead_noise": args.lookahead_noise,
         "lookahead_actions": args.lookahead_actions,
         "lookahead_draws": args.lookahead_draws,
+        "sampling_eta": args.sampling_eta,
         "task": args.task,
         "seeds": [args.seed, args.seed + args.episodes - 1],
         "seconds": seconds,
@@ -781,6 +783,9 @@ def add_common_arguments(parser, default_out: str, episodes: int) -> None:
     )
     parser.add_argument(
         "--lookahead_draws", type=int, default=None, help="override the policy's lookahead_draws"
+    )
+    parser.add_argument(
+        "--sampling_eta", type=float, default=None, help="override the policy's sampling_eta (DDIM eta)"
     )
     parser.add_argument("--task", default="wipe")
     parser.add_argument("--episodes", type=int, default=episodes, help="episodes, goals alternating")

@@ -56,6 +56,7 @@ class RecordCandidatesConfig:
     lookahead_noise: replace the policy's ``lookahead_noise`` (``independent`` or ``shared``).
     lookahead_actions: replace the policy's ``lookahead_actions`` (``requery`` or ``planned``).
     lookahead_draws: replace the policy's ``lookahead_draws``.
+    sampling_eta: replace the policy's ``sampling_eta`` (stochastic DDIM updates for the candidates).
     """
 
     policy_path: str = "checkpoints/vital_sim/wipe"
@@ -75,6 +76,7 @@ class RecordCandidatesConfig:
     lookahead_noise: str | None = None
     lookahead_actions: str | None = None
     lookahead_draws: int | None = None
+    sampling_eta: float | None = None
 
     def __post_init__(self) -> None:
         if not self.output_dir:

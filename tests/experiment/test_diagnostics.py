@@ -31,12 +31,14 @@ def test_benchmark_flags_override_the_steered_policys_options(tmp_path):
         "--lookahead_noise=shared",
         "--lookahead_actions=planned",
         "--lookahead_draws=3",
+        "--sampling_eta=0.0",
     ]
     overrides = component_overrides(parser.parse_args(flags))
     assert overrides["world_model_path"] == str((tmp_path / "wm").resolve())
     config = VitalSteeredConfig(**overrides)
     assert (config.verifier_camera, config.lookahead_noise) == ("observation.images.wrist", "shared")
     assert (config.lookahead_actions, config.lookahead_draws) == ("planned", 3)
+    assert overrides["sampling_eta"] == 0.0  # given, so passed on, though it is falsy
     assert component_overrides(parser.parse_args([])) == {}
 
 
