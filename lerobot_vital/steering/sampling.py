@@ -19,7 +19,7 @@ class DiffusionSampler:
     ``eta`` is the stochasticity of the DDIM updates (Song et al., 2021): 0 samples with the policy's own
     ``conditional_sample`` (LeRobot's deterministic DDIM, the samples differing by their initial noise
     only); eta > 0 adds fresh noise at every update, drawn from the caller's generator (1 is DDPM-like
-    ancestral sampling on the same timesteps), so candidates from one conditioning spread further.
+    ancestral sampling on the same timesteps), so samples from one initial noise differ too.
     """
 
     def __init__(self, policy, eta: float = 0.0) -> None:

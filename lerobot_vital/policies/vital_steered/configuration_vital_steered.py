@@ -90,9 +90,10 @@ class VitalSteeredConfig(PreTrainedConfig):
             policy's own setting.
         sampling_eta: stochasticity of the DDIM updates of every chunk the steered policy samples from the
             base policy (candidates, the lookahead's later chunks, the base mode's chunk; not tactile
-            guidance's guided denoising nor the edit). 0 (the paper, LeRobot's sampler) draws noise once per
-            chunk, so candidates differ by their initial noise only; eta > 0 adds fresh noise at every DDIM
-            update from the steering generator (1: DDPM-like ancestral sampling), spreading the candidates.
+            guidance's guided denoising nor the edit). 0 (LeRobot's deterministic DDIM sampler) draws noise
+            once per chunk, so candidates differ by their initial noise only; eta > 0 adds fresh noise at
+            every DDIM update from the steering generator (1: DDPM-like ancestral sampling). On the
+            simulated wiping task eta = 1 left the candidates no further apart in what they erase.
         seed: seed of the steering noise; the k-th ``reset()`` after construction (lerobot-eval resets
             before every episode) re-seeds it with ``seed + k``, so a run is reproducible and its episodes
             draw different noise. None draws from torch's global generator.
