@@ -206,13 +206,14 @@ def main() -> None:
                 f"{r['failed_on_goal_side']}: {r['median_final_no_room_run']:g} ({r['final_no_room_runs']})",
             ]
         )
+    paired_key = f"paired_against_{args.paired_against}"
     if args.paired_against is not None:
         if args.paired_against not in results:
             raise ValueError(f"--paired_against {args.paired_against!r}: not one of --names {names}")
         reference = by_seed(results[args.paired_against])
         for name, r in results.items():
             if name != args.paired_against:
-                r[f"paired_against_{args.paired_against}"] = paired_differences(reference, by_seed(r))
+                r[paired_key] = paired_differences(reference, by_seed(r))
     print_markdown_table(
         [
             "candidate sets",
@@ -227,11 +228,7 @@ def main() -> None:
         ],
         rows,
     )
-    paired = [
-        (name, r[f"paired_against_{args.paired_against}"])
-        for name, r in results.items()
-        if f"paired_against_{args.paired_against}" in r
-    ]
+    paired = [(name, r[paired_key]) for name, r in results.items() if paired_key in r]
     if paired:
         keys = [k for k in PAIRED_KEYS if k in paired[0][1]]
         print(f"\npaired against {args.paired_against} (percentage points, by seed):")

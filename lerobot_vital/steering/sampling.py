@@ -6,6 +6,8 @@ import torch
 from diffusers import DDIMScheduler
 from torch import Tensor
 
+from lerobot_vital.steering.editing import make_edit_scheduler
+
 OBS_IMAGES = "observation.images"
 OBS_STATE = "observation.state"
 
@@ -39,7 +41,9 @@ class DiffusionSampler:
         self.eta = float(eta)
         self._ddim: DDIMScheduler | None = None
         if self.eta > 0:
-            self._ddim = DDIMScheduler.from_config(dict(self.model.noise_scheduler.config))
+            self._ddim = make_edit_scheduler(
+                dict(self.model.noise_scheduler.config), self.num_inference_steps
+            )
 
     @property
     def input_keys(self) -> list[str]:
@@ -58,7 +62,6 @@ class DiffusionSampler:
         if self._ddim is None:
             return self.model.conditional_sample(noise.shape[0], global_cond=global_cond, noise=noise)
         scheduler, sample = self._ddim, noise
-        scheduler.set_timesteps(self.model.num_inference_steps)
         for t in scheduler.timesteps:
             eps = self.unet(
                 sample, torch.full(sample.shape[:1], t, dtype=torch.long, device=sample.device), global_cond
