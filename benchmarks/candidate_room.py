@@ -5,8 +5,10 @@ steering step's candidates' real progress at the end of the lookahead, and ``epi
 outcomes). With the simulator's progress picking the anchors (``--scorer=progress``) every step's choice is
 already the best of the candidates, so a step where the candidates' progress spreads by less than
 ``--tolerance`` is one where no candidate does more than the least of them: on wiping, past the hold
-progress (the eraser over the commanded marks), none erases more ink. Reported per directory: completed
-and visual successes, the task-stage steps (candidates above the hold progress and below 1), the share of
+progress (the eraser over the commanded marks), none erases more ink; on the pipette, from the tip over
+the commanded cup (``--stage_margin`` 0 there), none puts more liquid in it. Reported per directory: completed
+and visual successes, the task-stage steps (every candidate past the stage's start, the least short of its
+end: see :data:`STAGES`), the share of
 them with no room, the median spread, how far apart the candidates' lookaheads end (the mean distance
 between two candidates' final tool positions, where the sets keep the final state), and for each episode
 that failed on the commanded side the run of steps with no room that ended it (steering steps, each
@@ -31,6 +33,11 @@ from lerobot_vital.verifiers.candidates import candidate_files
 #: the final state of each candidate's lookahead in a candidate set; its first three entries are the tool
 #: position (m)
 END_STATE = "end.observation.state"
+#: per task, the default progress above its hold progress where the stage starts and the progress where it
+#: is done: wiping's starts past the first ink (at the hold progress the eraser is over the marks and may not
+#: have touched them) and ends with the task; the pipette's starts with the tip over the commanded cup
+#: (progress exactly the hold progress until liquid flows into it) and ends with the transfer (0.5)
+STAGES = {"wipe": (0.01, 1.0), "pipette": (0.0, 0.5)}
 
 
 def mean_pairwise_distance(points: np.ndarray) -> float:
@@ -43,11 +50,16 @@ def mean_pairwise_distance(points: np.ndarray) -> float:
 
 
 def episode_room(
-    progress: np.ndarray, hold: float, tolerance: float, end_positions: np.ndarray | None = None
+    progress: np.ndarray,
+    hold: float,
+    tolerance: float,
+    end_positions: np.ndarray | None = None,
+    done: float = 1.0,
 ) -> dict:
-    """One episode's (steps, N) candidate progress -> its stage steps, those with no room, the spreads and
-    the run of no-room steps at its end; with ``end_positions`` (steps, N, 3), also how far apart the
-    candidates end at the stage steps (m, one mean pairwise distance per step)."""
+    """One episode's (steps, N) candidate progress -> its stage steps (every candidate at ``hold`` or
+    above, the least below ``done``), those with no room, the spreads and the run of no-room steps at its
+    end; with ``end_positions`` (steps, N, 3), also how far apart the candidates end at the stage steps (m,
+    one mean pairwise distance per step)."""
     progress = np.asarray(progress, dtype=float)
     if progress.ndim != 2:
         raise ValueError(f"progress: expected (steps, candidates), got shape {progress.shape}")
@@ -58,7 +70,7 @@ def episode_room(
         )
     low = progress.min(axis=1)
     spread = progress.max(axis=1) - low
-    stage = (low > hold) & (low < 1.0)
+    stage = (low >= hold) & (low < done)
     no_room = stage & (spread < tolerance)
     final_run = 0
     for flag in no_room[::-1]:
@@ -81,8 +93,11 @@ def episode_room(
     }
 
 
-def directory_episodes(directory: Path, tolerance: float, stage_margin: float) -> tuple[str, int, list[dict]]:
-    """(task, N, per-episode room) of one ``lerobot-vital-record-candidates`` output directory."""
+def directory_episodes(
+    directory: Path, tolerance: float, stage_margin: float | None = None
+) -> tuple[str, int, list[dict]]:
+    """(task, N, per-episode room) of one ``lerobot-vital-record-candidates`` output directory; the stage
+    starts ``stage_margin`` above the task's hold progress (None: the task's default in :data:`STAGES`)."""
     outcomes_file = directory / "episodes.jsonl"
     if not outcomes_file.is_file():
         raise FileNotFoundError(
@@ -91,7 +106,8 @@ def directory_episodes(directory: Path, tolerance: float, stage_margin: float) -
     outcomes = {int(row["seed"]): row for row in read_jsonl(outcomes_file)}
     config_file = directory / "record_config.json"
     task = json.loads(config_file.read_text()).get("task", "wipe") if config_file.is_file() else "wipe"
-    hold = (goal_hold_progress(task) or 0.0) + stage_margin
+    margin, done = STAGES.get(task, (0.0, 1.0))
+    hold = (goal_hold_progress(task) or 0.0) + (margin if stage_margin is None else stage_margin)
     episodes, num_candidates = [], 0
     for path in candidate_files(directory):
         with np.load(path) as z:
@@ -100,7 +116,7 @@ def directory_episodes(directory: Path, tolerance: float, stage_margin: float) -
             seed = int(z["seed"][0])
             num_candidates = int(z["progress"].shape[1])
             ends = z[END_STATE][..., :3] if END_STATE in z else None
-            room = episode_room(z["progress"], hold, tolerance, ends)
+            room = episode_room(z["progress"], hold, tolerance, ends, done)
         if seed not in outcomes:
             raise KeyError(f"{path}: seed {seed} has no line in {outcomes_file}")
         outcome = {k: outcomes[seed][k] for k in PAIRED_KEYS if k in outcomes[seed]}
@@ -137,7 +153,7 @@ def summarise(episodes: list[dict]) -> dict:
     }
 
 
-def group_room(directories: list[Path], tolerance: float, stage_margin: float) -> dict:
+def group_room(directories: list[Path], tolerance: float, stage_margin: float | None = None) -> dict:
     """One table row: the episodes of several directories (e.g. two seed ranges recorded side by side)."""
     tasks, sizes, episodes = set(), set(), []
     for directory in directories:
@@ -148,9 +164,11 @@ def group_room(directories: list[Path], tolerance: float, stage_margin: float) -
     if len(tasks) > 1 or len(sizes) > 1:
         raise ValueError(f"--candidates {[str(d) for d in directories]}: mixes tasks {tasks} or N {sizes}")
     episodes.sort(key=lambda e: e["seed"])
+    task = tasks.pop()
     return {
         "directories": [str(d) for d in directories],
-        "task": tasks.pop(),
+        "task": task,
+        "stage_margin": STAGES.get(task, (0.0, 1.0))[0] if stage_margin is None else stage_margin,
         "num_candidates": sizes.pop(),
         **summarise(episodes),
     }
@@ -176,8 +194,8 @@ def main() -> None:
     parser.add_argument(
         "--stage_margin",
         type=float,
-        default=0.01,
-        help="progress above the hold progress the stage starts at",
+        default=None,
+        help="progress above the hold progress the stage starts at (default: 0.01 on wiping, 0 on the pipette)",
     )
     parser.add_argument(
         "--paired_against",

@@ -462,12 +462,15 @@ def ranking_rows(ranking: dict, random_pick: bool = False) -> list[list]:
 
 
 def goal_hold_progress(task: str) -> float | None:
-    """The progress at which a task's object is held at its goal region (wiping only)."""
-    if task != "wipe":
-        return None
-    from lerobot_vital.envs.tasks import WipeTask
+    """The progress at which a task's object is held at its goal region, where the contact stage starts:
+    wiping's eraser over the commanded marks, the pipette's tip over the commanded cup (None for insertion)."""
+    from lerobot_vital.envs.tasks import PipetteTask, WipeTask
 
-    return WipeTask.HOLD_WEIGHT + WipeTask.REACH_WEIGHT
+    if task == "wipe":
+        return WipeTask.HOLD_WEIGHT + WipeTask.REACH_WEIGHT
+    if task == "pipette":
+        return 0.5 * PipetteTask.REACH_WEIGHT
+    return None
 
 
 def candidate_ranking(records: list[dict]) -> dict:

@@ -283,6 +283,7 @@ def test_episode_log_counts_grasp_and_contact_states_of_an_expert_wipe(tmp_path)
 def test_pipette_transfer_stage_passes_the_phase_threshold_before_the_squeeze(envs):
     """The plan switches to "grasp heavily" when the transfer stage's visual progress passes 0.7: that has
     to happen over the commanded cup, before the liquid flows, and the stage must not fall back after."""
+    from lerobot_vital.experiment.diagnostics import goal_hold_progress
     from lerobot_vital.verifiers.task_texts import stage_progress
 
     infos = [info for _, info in expert_episode(envs["pipette"], "good", seed=1, goal="yellow")]
@@ -294,6 +295,11 @@ def test_pipette_transfer_stage_passes_the_phase_threshold_before_the_squeeze(en
     assert switch <= first_squeeze, f"phase switch at step {switch}, squeeze starts at {first_squeeze}"
     assert infos[switch]["transferred"] == 0.0
     assert transfer[switch:].min() > 0.7 and infos[-1]["progress"] >= 0.99
+    # the contact stage's start (benchmarks/candidate_room.py): tip over the commanded cup, nothing in it yet
+    progress = np.array([i["progress"] for i in infos])
+    first_flow = [i["transferred"] > 0 for i in infos].index(True)
+    assert progress[:first_flow].max() == pytest.approx(goal_hold_progress("pipette"))
+    assert progress[first_flow] > goal_hold_progress("pipette")
     wrong = [info for _, info in expert_episode(envs["pipette"], "wrong_goal", seed=1, goal="yellow")]
     assert max(stage_progress(i["progress"], 2, 0) for i in wrong) < 0.5
 

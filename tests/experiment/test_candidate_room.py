@@ -12,9 +12,9 @@ def _bench():
     return load_script("benchmarks/candidate_room.py")
 
 
-def _record(directory: Path, episodes: dict[int, tuple[np.ndarray, bool, bool]]) -> Path:
+def _record(directory: Path, episodes: dict[int, tuple[np.ndarray, bool, bool]], task: str = "wipe") -> Path:
     directory.mkdir()
-    (directory / "record_config.json").write_text(json.dumps({"task": "wipe"}))
+    (directory / "record_config.json").write_text(json.dumps({"task": task}))
     lines = []
     for seed, (progress, success, visual) in episodes.items():
         np.savez(directory / f"seed_{seed}.npz", progress=progress, seed=np.full(len(progress), seed))
@@ -72,6 +72,30 @@ def test_group_room_pools_directories_and_counts_only_failures_on_the_goal_side(
     assert r["no_room_steps"] == 2
     assert r["final_no_room_runs"] == [2]  # the wrong-side episode never reached the marks
     assert [e["seed"] for e in r["per_episode"]] == [1, 2, 3]
+
+
+def test_pipette_stage_runs_from_the_tip_over_the_cup_to_the_transfer(tmp_path):
+    """On the pipette the candidates' progress sits exactly at the hold progress over the commanded cup until
+    one squeezes; the stage counts those steps, and ends once even the least has transferred (0.5)."""
+    from lerobot_vital.experiment.diagnostics import goal_hold_progress
+
+    bench = _bench()
+    hold = goal_hold_progress("pipette")
+    progress = np.array(
+        [
+            [0.20, 0.30, 0.36],  # carrying: not the stage
+            [hold, hold, hold],  # over the cup, nobody squeezes: no room
+            [hold, hold + 0.05, hold],  # one candidate puts liquid in
+            [0.55, 0.60, 0.58],  # transferred, returning: not the stage
+        ]
+    )
+    d = _record(tmp_path / "p", {5: (progress, False, True)}, task="pipette")
+    r = bench.group_room([d], tolerance=0.005)
+    assert r["task"] == "pipette" and r["stage_margin"] == 0.0
+    assert (r["stage_steps"], r["no_room_steps"]) == (2, 1)
+    assert r["median_spread"] == pytest.approx(0.025)
+    wipe = bench.group_room([_record(tmp_path / "w", {5: (progress, False, True)})], tolerance=0.005)
+    assert wipe["stage_margin"] == 0.01 and wipe["stage_steps"] == 3  # the last three: past 0.31, short of 1
 
 
 def test_group_room_names_what_is_missing(tmp_path):
