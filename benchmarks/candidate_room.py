@@ -38,6 +38,8 @@ END_STATE = "end.observation.state"
 #: have touched them) and ends with the task; the pipette's starts with the tip over the commanded cup
 #: (progress exactly the hold progress until liquid flows into it) and ends with the transfer (0.5)
 STAGES = {"wipe": (0.01, 1.0), "pipette": (0.0, 0.5)}
+#: the pipette's episode outcomes kept beside the paired ones: liquid put in the yellow or blue cup, spilled
+LIQUID = ("transferred", "spilled")
 
 
 def mean_pairwise_distance(points: np.ndarray) -> float:
@@ -119,7 +121,7 @@ def directory_episodes(
             room = episode_room(z["progress"], hold, tolerance, ends, done)
         if seed not in outcomes:
             raise KeyError(f"{path}: seed {seed} has no line in {outcomes_file}")
-        outcome = {k: outcomes[seed][k] for k in PAIRED_KEYS if k in outcomes[seed]}
+        outcome = {k: outcomes[seed][k] for k in (*PAIRED_KEYS, *LIQUID) if k in outcomes[seed]}
         episodes.append({"seed": seed, **outcome, **room})
     return task, num_candidates, episodes
 
@@ -139,6 +141,12 @@ def summarise(episodes: list[dict]) -> dict:
         "episodes": len(episodes),
         "completed": sum(bool(e["is_success"]) for e in episodes),
         "visual": sum(bool(e["visual_success"]) for e in episodes),
+        "contact": sum(bool(e.get("contact_success", False)) for e in episodes),
+        **(
+            {"liquid_in_a_cup": sum(e["transferred"] > 0 for e in episodes)}
+            if episodes and all("transferred" in e for e in episodes)
+            else {}
+        ),
         "stage_steps": stage,
         "no_room_steps": no_room,
         "no_room_share": no_room / stage if stage else float("nan"),
@@ -217,6 +225,7 @@ def main() -> None:
                 str(r["num_candidates"]),
                 f"{r['completed']} of {r['episodes']}",
                 str(r["visual"]),
+                str(r["contact"]),
                 str(r["stage_steps"]),
                 f"{r['no_room_steps']} ({100 * r['no_room_share']:.0f} %)",
                 f"{r['median_spread']:.3f}",
@@ -238,6 +247,7 @@ def main() -> None:
             "N",
             "completed",
             "visual",
+            "contact",
             "task-stage steps",
             "no candidate above the least",
             "median spread",

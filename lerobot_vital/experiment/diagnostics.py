@@ -402,6 +402,7 @@ def oracle_episode(
         "steps": len(prefix),
         "progress": float(info["progress"]),
         "erased": float(info.get("erased", float("nan"))),
+        **{k: float(info[k]) for k in ("transferred", "spilled") if k in info},
         **{k: bool(info[k]) for k in ("is_success", "visual_success", "contact_success")},
     }
     return episode, [{"step": s, **r} for s, r in zip(steps, oracle.records, strict=True)]
@@ -412,7 +413,7 @@ def summarise_oracle(episodes: list[dict], records: list[dict], stage_progress: 
     oracle scorer also how often its anchor is the world model's and how much more real progress over the
     lookahead it makes, and how well the verifier's scores of the real final frames rank the candidates by
     their real progress (:func:`candidate_ranking`), over all steps and, given ``stage_progress``, split by
-    whether the candidates' median real progress reaches it (wiping: 0.3, eraser held over the marks)."""
+    whether the candidates' median real progress reaches it (:func:`goal_hold_progress`)."""
     out: dict = {"n": len(episodes)}
     for key in ("is_success", "visual_success", "contact_success"):
         out[key], out[key + "_se"] = (100 * v for v in mean_se(float(e[key]) for e in episodes))

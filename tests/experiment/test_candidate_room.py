@@ -90,8 +90,11 @@ def test_pipette_stage_runs_from_the_tip_over_the_cup_to_the_transfer(tmp_path):
         ]
     )
     d = _record(tmp_path / "p", {5: (progress, False, True)}, task="pipette")
+    outcome = {"seed": 5, "is_success": False, "visual_success": True, "contact_success": False}
+    (d / "episodes.jsonl").write_text(json.dumps({**outcome, "transferred": 0.2, "spilled": 0.0}) + "\n")
     r = bench.group_room([d], tolerance=0.005)
     assert r["task"] == "pipette" and r["stage_margin"] == 0.0
+    assert (r["contact"], r["liquid_in_a_cup"]) == (0, 1) and r["per_episode"][0]["transferred"] == 0.2
     assert (r["stage_steps"], r["no_room_steps"]) == (2, 1)
     assert r["median_spread"] == pytest.approx(0.025)
     wipe = bench.group_room([_record(tmp_path / "w", {5: (progress, False, True)})], tolerance=0.005)
