@@ -42,6 +42,13 @@ STAGES = {"wipe": (0.01, 1.0), "pipette": (0.0, 0.5)}
 LIQUID = ("transferred", "spilled")
 
 
+def stage_bounds(task: str, stage_margin: float | None = None) -> tuple[float, float]:
+    """(margin above the hold progress, progress where the stage is done) of ``task``; ``stage_margin``
+    replaces the task's default margin in :data:`STAGES`."""
+    margin, done = STAGES.get(task, (0.0, 1.0))
+    return (margin if stage_margin is None else stage_margin), done
+
+
 def mean_pairwise_distance(points: np.ndarray) -> float:
     """(N, D) -> the mean Euclidean distance over the N * (N - 1) ordered pairs of distinct points."""
     n = len(points)
@@ -108,8 +115,8 @@ def directory_episodes(
     outcomes = {int(row["seed"]): row for row in read_jsonl(outcomes_file)}
     config_file = directory / "record_config.json"
     task = json.loads(config_file.read_text()).get("task", "wipe") if config_file.is_file() else "wipe"
-    margin, done = STAGES.get(task, (0.0, 1.0))
-    hold = (goal_hold_progress(task) or 0.0) + (margin if stage_margin is None else stage_margin)
+    margin, done = stage_bounds(task, stage_margin)
+    hold = (goal_hold_progress(task) or 0.0) + margin
     episodes, num_candidates = [], 0
     for path in candidate_files(directory):
         with np.load(path) as z:
@@ -176,7 +183,7 @@ def group_room(directories: list[Path], tolerance: float, stage_margin: float | 
     return {
         "directories": [str(d) for d in directories],
         "task": task,
-        "stage_margin": STAGES.get(task, (0.0, 1.0))[0] if stage_margin is None else stage_margin,
+        "stage_margin": stage_bounds(task, stage_margin)[0],
         "num_candidates": sizes.pop(),
         **summarise(episodes),
     }
