@@ -12,7 +12,9 @@ end: see :data:`STAGES`), the share of
 them with no room, the median spread, how far apart the candidates' lookaheads end (the mean distance
 between two candidates' final tool positions, where the sets keep the final state), and for each episode
 that failed on the commanded side the run of steps with no room that ended it (steering steps, each
-``n_action_steps`` env steps).
+``n_action_steps`` env steps). On the pipette also whether the executed steps start with the bulb held
+(the finger width of the starting state, see :data:`HELD_WIDTH`): the stage steps that do, and per
+episode how many steering steps the hold lasts from the first stage step (the arrival over the cup).
 
     python benchmarks/candidate_room.py --candidates <dir>,<dir> <dir> --names n10 n20 \\
         --out benchmarks/results/diagnostics/candidate_room_wipe.json
@@ -26,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lerobot_vital.envs import scene
 from lerobot_vital.experiment.diagnostics import goal_hold_progress, print_markdown_table, write_json
 from lerobot_vital.experiment.report import PAIRED_KEYS, paired_differences, read_jsonl
 from lerobot_vital.verifiers.candidates import candidate_files
@@ -38,6 +41,13 @@ END_STATE = "end.observation.state"
 #: have touched them) and ends with the task; the pipette's starts with the tip over the commanded cup
 #: (progress exactly the hold progress until liquid flows into it) and ends with the transfer (0.5)
 STAGES = {"wipe": (0.01, 1.0), "pipette": (0.0, 0.5)}
+#: the state each executed step starts from; its last entry is the finger width (m)
+START_STATE = "start.observation.state"
+#: per task, the finger width (m) of a hold on its object, within :data:`HELD_TOLERANCE`: on the pipette the
+#: pads on the bulb (measured 23.2-23.8 mm from the light hold to a 14 N squeeze); narrower, the bulb has
+#: slipped out from between them (the tube is 10 mm wide) or the dropper has been let go
+HELD_WIDTH = {"pipette": 2 * scene.BULB_HALF[1]}
+HELD_TOLERANCE = 0.0015
 #: the pipette's episode outcomes kept beside the paired ones: liquid put in the yellow or blue cup, spilled
 LIQUID = ("transferred", "spilled")
 
@@ -47,6 +57,14 @@ def stage_bounds(task: str, stage_margin: float | None = None) -> tuple[float, f
     replaces the task's default margin in :data:`STAGES`."""
     margin, done = STAGES.get(task, (0.0, 1.0))
     return (margin if stage_margin is None else stage_margin), done
+
+
+def held_steps(task: str, widths: np.ndarray) -> np.ndarray | None:
+    """(steps,) finger widths -> whether each step holds the task's object (None where :data:`HELD_WIDTH`
+    has no width for ``task``)."""
+    if task not in HELD_WIDTH:
+        return None
+    return np.abs(np.asarray(widths, dtype=float) - HELD_WIDTH[task]) < HELD_TOLERANCE
 
 
 def mean_pairwise_distance(points: np.ndarray) -> float:
@@ -64,11 +82,13 @@ def episode_room(
     tolerance: float,
     end_positions: np.ndarray | None = None,
     done: float = 1.0,
+    held: np.ndarray | None = None,
 ) -> dict:
     """One episode's (steps, N) candidate progress -> its stage steps (every candidate at ``hold`` or
     above, the least below ``done``), those with no room, the spreads and the run of no-room steps at its
     end; with ``end_positions`` (steps, N, 3), also how far apart the candidates end at the stage steps (m,
-    one mean pairwise distance per step)."""
+    one mean pairwise distance per step); with ``held`` (steps,) bool, whether each executed step starts
+    holding the object: the stage steps that do and the run of held steps from the first stage step."""
     progress = np.asarray(progress, dtype=float)
     if progress.ndim != 2:
         raise ValueError(f"progress: expected (steps, candidates), got shape {progress.shape}")
@@ -77,6 +97,8 @@ def episode_room(
             f"end_positions: expected ({progress.shape[0]}, {progress.shape[1]}, 3), got "
             f"{np.shape(end_positions)}"
         )
+    if held is not None and np.shape(held) != progress.shape[:1]:
+        raise ValueError(f"held: expected ({progress.shape[0]},), got {np.shape(held)}")
     low = progress.min(axis=1)
     spread = progress.max(axis=1) - low
     stage = (low >= hold) & (low < done)
@@ -93,13 +115,23 @@ def episode_room(
             mean_pairwise_distance(np.asarray(end_positions[i], dtype=float)) for i in np.flatnonzero(stage)
         ]
     )
-    return {
+    room = {
         "stage_steps": int(stage.sum()),
         "no_room_steps": int(no_room.sum()),
         "spreads": spread[stage].tolist(),
         "end_distances": ends,
         "final_no_room_run": final_run,
     }
+    if held is not None:
+        held = np.asarray(held, dtype=bool)
+        arrival_run = 0
+        for flag in held[np.argmax(stage) :] if stage.any() else []:
+            if not flag:
+                break
+            arrival_run += 1
+        room["held_stage_steps"] = int((stage & held).sum())
+        room["held_from_arrival"] = arrival_run
+    return room
 
 
 def directory_episodes(
@@ -125,7 +157,8 @@ def directory_episodes(
             seed = int(z["seed"][0])
             num_candidates = int(z["progress"].shape[1])
             ends = z[END_STATE][..., :3] if END_STATE in z else None
-            room = episode_room(z["progress"], hold, tolerance, ends, done)
+            held = held_steps(task, z[START_STATE][:, -1]) if START_STATE in z else None
+            room = episode_room(z["progress"], hold, tolerance, ends, done, held)
         if seed not in outcomes:
             raise KeyError(f"{path}: seed {seed} has no line in {outcomes_file}")
         outcome = {k: outcomes[seed][k] for k in (*PAIRED_KEYS, *LIQUID) if k in outcomes[seed]}
@@ -162,9 +195,26 @@ def summarise(episodes: list[dict]) -> dict:
         "failed_on_goal_side": len(stalled),
         "final_no_room_runs": stalled,
         "median_final_no_room_run": float(np.median(stalled)) if stalled else float("nan"),
+        **held_summary(episodes),
         "per_episode": [
             {k: v for k, v in e.items() if k not in ("spreads", "end_distances")} for e in episodes
         ],
+    }
+
+
+def held_summary(episodes: list[dict]) -> dict:
+    """The stage steps that start with the object held, and the runs of held steps from the arrival (over
+    the episodes that reach the stage), where every episode was measured; else nothing."""
+    if not episodes or not all("held_stage_steps" in e for e in episodes):
+        return {}
+    stage = sum(e["stage_steps"] for e in episodes)
+    held = sum(e["held_stage_steps"] for e in episodes)
+    runs = [e["held_from_arrival"] for e in episodes if e["stage_steps"] > 0]
+    return {
+        "held_stage_steps": held,
+        "held_stage_share": held / stage if stage else float("nan"),
+        "held_from_arrival": runs,
+        "median_held_from_arrival": float(np.median(runs)) if runs else float("nan"),
     }
 
 
@@ -238,6 +288,12 @@ def main() -> None:
                 f"{r['median_spread']:.3f}",
                 f"{100 * r['mean_end_distance_m']:.2f}",
                 f"{r['failed_on_goal_side']}: {r['median_final_no_room_run']:g} ({r['final_no_room_runs']})",
+                (
+                    f"{r['held_stage_steps']} ({100 * r['held_stage_share']:.0f} %); "
+                    f"{r['median_held_from_arrival']:g} ({r['held_from_arrival']})"
+                    if "held_stage_steps" in r
+                    else "-"
+                ),
             ]
         )
     paired_key = f"paired_against_{args.paired_against}"
@@ -260,6 +316,7 @@ def main() -> None:
             "median spread",
             "candidates' final tool positions apart (cm, mean)",
             "failed on the commanded side: final no-room run, median (each)",
+            "stage steps holding the object; held from the arrival, median (each)",
         ],
         rows,
     )

@@ -101,6 +101,35 @@ def test_pipette_stage_runs_from_the_tip_over_the_cup_to_the_transfer(tmp_path):
     assert wipe["stage_margin"] == 0.01 and wipe["stage_steps"] == 3  # the last three: past 0.31, short of 1
 
 
+def test_pipette_counts_the_stage_steps_that_start_with_the_bulb_held(tmp_path):
+    """The finger width of each executed step's starting state tells a hold on the bulb from one that has
+    lost it; the run of held steps is counted from the arrival over the cup."""
+    from lerobot_vital.experiment.diagnostics import goal_hold_progress
+
+    bench = _bench()
+    hold = goal_hold_progress("pipette")
+    progress = np.array([[0.2, 0.3], [hold, hold], [hold, hold], [hold, hold], [hold, hold + 0.1]])
+    bulb = bench.HELD_WIDTH["pipette"]
+    # open, held, squeezed, slipped, held
+    widths = np.array([0.09, bulb - 0.0004, bulb - 0.0008, 0.016, bulb])
+    room = bench.episode_room(progress, hold, 0.005, held=bench.held_steps("pipette", widths))
+    assert (room["stage_steps"], room["held_stage_steps"], room["held_from_arrival"]) == (4, 3, 2)
+    assert bench.held_steps("wipe", widths) is None
+    with pytest.raises(ValueError, match="held"):
+        bench.episode_room(progress, hold, 0.005, held=np.ones(3, bool))
+    d = _record(tmp_path / "p", {5: (progress, False, True)}, task="pipette")
+    with np.load(d / "seed_5.npz") as z:
+        arrays = dict(z)
+    state = np.zeros((len(progress), 8), np.float32)
+    state[:, 7] = widths
+    np.savez(d / "seed_5.npz", **arrays, **{bench.START_STATE: state})
+    r = bench.group_room([d], tolerance=0.005)
+    assert (r["held_stage_steps"], r["held_from_arrival"]) == (3, [2])
+    assert r["held_stage_share"] == pytest.approx(0.75)
+    wipe = bench.group_room([_record(tmp_path / "w", {5: (progress, False, True)})], tolerance=0.005)
+    assert "held_stage_steps" not in wipe
+
+
 def test_group_room_names_what_is_missing(tmp_path):
     bench = _bench()
     empty = tmp_path / "empty"
