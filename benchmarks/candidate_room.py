@@ -13,8 +13,11 @@ them with no room, the median spread, how far apart the candidates' lookaheads e
 between two candidates' final tool positions, where the sets keep the final state), and for each episode
 that failed on the commanded side the run of steps with no room that ended it (steering steps, each
 ``n_action_steps`` env steps). On the pipette also whether the executed steps start with the bulb held
-(the finger width of the starting state, see :data:`HELD_WIDTH`): the stage steps that do, and per
-episode how many steering steps the hold lasts from the first stage step (the arrival over the cup).
+(the finger width of the starting state at the bulb's, see :data:`HELD_WIDTH`, and its GelSight frame
+touched): the stage steps that do, per episode how many steering steps the hold lasts from the first
+stage step (the arrival over the cup), and the steps whose executed chunk loses the hold (held at its
+start, not at the next step's): at how many of them some candidate would have kept it (its state after
+the executed chunk, which the sets keep), and the mean share of candidates that would have.
 
     python benchmarks/candidate_room.py --candidates <dir>,<dir> <dir> --names n10 n20 \\
         --out benchmarks/results/diagnostics/candidate_room_wipe.json
@@ -48,6 +51,14 @@ START_STATE = "start.observation.state"
 #: slipped out from between them (the tube is 10 mm wide) or the dropper has been let go
 HELD_WIDTH = {"pipette": 2 * scene.BULB_HALF[1]}
 HELD_TOLERANCE = 0.0015
+#: the GelSight frame each executed step starts from; an empty gripper commanded near the bulb's width
+#: sits there too, so a hold also needs the gel touched: its frame differs from the episode's first (open
+#: gripper, nothing on the gel; the untouched rendering is identical frame to frame) by more than
+#: :data:`GEL_TOUCHED` (mean absolute difference, 0-255 levels)
+START_GEL = "start.observation.images.gelsight"
+GEL_TOUCHED = 0.5
+#: each candidate's state and GelSight frame after the executed chunk (n_action_steps), (steps, N, ...)
+MID_STATE, MID_GEL = "mid.observation.state", "mid.observation.images.gelsight"
 #: the pipette's episode outcomes kept beside the paired ones: liquid put in the yellow or blue cup, spilled
 LIQUID = ("transferred", "spilled")
 
@@ -59,12 +70,20 @@ def stage_bounds(task: str, stage_margin: float | None = None) -> tuple[float, f
     return (margin if stage_margin is None else stage_margin), done
 
 
-def held_steps(task: str, widths: np.ndarray) -> np.ndarray | None:
-    """(steps,) finger widths -> whether each step holds the task's object (None where :data:`HELD_WIDTH`
-    has no width for ``task``)."""
+def held_steps(
+    task: str, widths: np.ndarray, gel: np.ndarray, reference: np.ndarray | None = None
+) -> np.ndarray | None:
+    """(...) finger widths and (..., 3, H, W) GelSight frames -> whether each holds the task's object: the
+    fingers at its width and the gel touched, against ``reference`` (3, H, W), an untouched frame (None:
+    the first of ``gel``). None where :data:`HELD_WIDTH` has no width for ``task``."""
     if task not in HELD_WIDTH:
         return None
-    return np.abs(np.asarray(widths, dtype=float) - HELD_WIDTH[task]) < HELD_TOLERANCE
+    widths, gel = np.asarray(widths, dtype=float), np.asarray(gel, dtype=float)
+    if gel.ndim != widths.ndim + 3 or gel.shape[: widths.ndim] != widths.shape:
+        raise ValueError(f"gel: expected {widths.shape} + (3, H, W) frames, got shape {gel.shape}")
+    reference = gel.reshape(-1, *gel.shape[-3:])[0] if reference is None else np.asarray(reference, float)
+    touched = np.abs(gel - reference).mean(axis=(-3, -2, -1)) > GEL_TOUCHED
+    return (np.abs(widths - HELD_WIDTH[task]) < HELD_TOLERANCE) & touched
 
 
 def mean_pairwise_distance(points: np.ndarray) -> float:
@@ -83,12 +102,15 @@ def episode_room(
     end_positions: np.ndarray | None = None,
     done: float = 1.0,
     held: np.ndarray | None = None,
+    held_after: np.ndarray | None = None,
 ) -> dict:
     """One episode's (steps, N) candidate progress -> its stage steps (every candidate at ``hold`` or
     above, the least below ``done``), those with no room, the spreads and the run of no-room steps at its
     end; with ``end_positions`` (steps, N, 3), also how far apart the candidates end at the stage steps (m,
     one mean pairwise distance per step); with ``held`` (steps,) bool, whether each executed step starts
-    holding the object: the stage steps that do and the run of held steps from the first stage step."""
+    holding the object: the stage steps that do and the run of held steps from the first stage step; with
+    ``held_after`` (steps, N) bool, whether each candidate still holds it after the executed chunk: at each
+    step whose executed chunk loses the hold (held, the next step not), the share that would have kept it."""
     progress = np.asarray(progress, dtype=float)
     if progress.ndim != 2:
         raise ValueError(f"progress: expected (steps, candidates), got shape {progress.shape}")
@@ -131,6 +153,11 @@ def episode_room(
             arrival_run += 1
         room["held_stage_steps"] = int((stage & held).sum())
         room["held_from_arrival"] = arrival_run
+        if held_after is not None:
+            if np.shape(held_after) != progress.shape:
+                raise ValueError(f"held_after: expected {progress.shape}, got {np.shape(held_after)}")
+            lost = np.flatnonzero(held[:-1] & ~held[1:])
+            room["kept_shares_at_losses"] = np.asarray(held_after, dtype=bool)[lost].mean(axis=1).tolist()
     return room
 
 
@@ -157,8 +184,12 @@ def directory_episodes(
             seed = int(z["seed"][0])
             num_candidates = int(z["progress"].shape[1])
             ends = z[END_STATE][..., :3] if END_STATE in z else None
-            held = held_steps(task, z[START_STATE][:, -1]) if START_STATE in z else None
-            room = episode_room(z["progress"], hold, tolerance, ends, done, held)
+            held = held_after = None
+            if START_STATE in z and START_GEL in z:
+                held = held_steps(task, z[START_STATE][:, -1], z[START_GEL])
+                if held is not None and MID_STATE in z and MID_GEL in z:
+                    held_after = held_steps(task, z[MID_STATE][..., -1], z[MID_GEL], z[START_GEL][0])
+            room = episode_room(z["progress"], hold, tolerance, ends, done, held, held_after)
         if seed not in outcomes:
             raise KeyError(f"{path}: seed {seed} has no line in {outcomes_file}")
         outcome = {k: outcomes[seed][k] for k in (*PAIRED_KEYS, *LIQUID) if k in outcomes[seed]}
@@ -210,12 +241,18 @@ def held_summary(episodes: list[dict]) -> dict:
     stage = sum(e["stage_steps"] for e in episodes)
     held = sum(e["held_stage_steps"] for e in episodes)
     runs = [e["held_from_arrival"] for e in episodes if e["stage_steps"] > 0]
-    return {
+    summary = {
         "held_stage_steps": held,
         "held_stage_share": held / stage if stage else float("nan"),
         "held_from_arrival": runs,
         "median_held_from_arrival": float(np.median(runs)) if runs else float("nan"),
     }
+    if all("kept_shares_at_losses" in e for e in episodes):
+        shares = [x for e in episodes for x in e["kept_shares_at_losses"]]
+        summary["hold_losses"] = len(shares)
+        summary["hold_losses_some_candidate_kept"] = sum(x > 0 for x in shares)
+        summary["mean_kept_share_at_losses"] = float(np.mean(shares)) if shares else float("nan")
+    return summary
 
 
 def group_room(directories: list[Path], tolerance: float, stage_margin: float | None = None) -> dict:
@@ -291,6 +328,12 @@ def main() -> None:
                 (
                     f"{r['held_stage_steps']} ({100 * r['held_stage_share']:.0f} %); "
                     f"{r['median_held_from_arrival']:g} ({r['held_from_arrival']})"
+                    + (
+                        f"; {r['hold_losses']} losses, {r['hold_losses_some_candidate_kept']} with a candidate "
+                        f"keeping it ({100 * r['mean_kept_share_at_losses']:.0f} % of them, mean)"
+                        if "hold_losses" in r
+                        else ""
+                    )
                     if "held_stage_steps" in r
                     else "-"
                 ),
@@ -316,7 +359,7 @@ def main() -> None:
             "median spread",
             "candidates' final tool positions apart (cm, mean)",
             "failed on the commanded side: final no-room run, median (each)",
-            "stage steps holding the object; held from the arrival, median (each)",
+            "stage steps holding the object; held from the arrival, median (each); hold losses",
         ],
         rows,
     )

@@ -102,8 +102,8 @@ def test_pipette_stage_runs_from_the_tip_over_the_cup_to_the_transfer(tmp_path):
 
 
 def test_pipette_counts_the_stage_steps_that_start_with_the_bulb_held(tmp_path):
-    """The finger width of each executed step's starting state tells a hold on the bulb from one that has
-    lost it; the run of held steps is counted from the arrival over the cup."""
+    """The finger width of each executed step's starting state and its touched gel tell a hold on the bulb
+    from one that has lost it; the run of held steps is counted from the arrival over the cup."""
     from lerobot_vital.experiment.diagnostics import goal_hold_progress
 
     bench = _bench()
@@ -112,9 +112,15 @@ def test_pipette_counts_the_stage_steps_that_start_with_the_bulb_held(tmp_path):
     bulb = bench.HELD_WIDTH["pipette"]
     # open, held, squeezed, slipped, held
     widths = np.array([0.09, bulb - 0.0004, bulb - 0.0008, 0.016, bulb])
-    room = bench.episode_room(progress, hold, 0.005, held=bench.held_steps("pipette", widths))
-    assert (room["stage_steps"], room["held_stage_steps"], room["held_from_arrival"]) == (4, 3, 2)
-    assert bench.held_steps("wipe", widths) is None
+    gel = np.zeros((len(widths), 3, 4, 4), np.uint8)
+    gel[1:4] = 40  # touched from the grasp until the bulb slips; the last step's fingers close on nothing
+    held = bench.held_steps("pipette", widths, gel)
+    assert held.tolist() == [False, True, True, False, False]
+    room = bench.episode_room(progress, hold, 0.005, held=held)
+    assert (room["stage_steps"], room["held_stage_steps"], room["held_from_arrival"]) == (4, 2, 2)
+    assert bench.held_steps("wipe", widths, gel) is None
+    with pytest.raises(ValueError, match="gel"):
+        bench.held_steps("pipette", widths, gel[:3])
     with pytest.raises(ValueError, match="held"):
         bench.episode_room(progress, hold, 0.005, held=np.ones(3, bool))
     d = _record(tmp_path / "p", {5: (progress, False, True)}, task="pipette")
@@ -122,10 +128,29 @@ def test_pipette_counts_the_stage_steps_that_start_with_the_bulb_held(tmp_path):
         arrays = dict(z)
     state = np.zeros((len(progress), 8), np.float32)
     state[:, 7] = widths
-    np.savez(d / "seed_5.npz", **arrays, **{bench.START_STATE: state})
+    mid_state = np.zeros((len(progress), 2, 8), np.float32)
+    mid_state[..., 7] = bulb
+    mid_gel = np.zeros((len(progress), 2, 3, 4, 4), np.uint8)
+    mid_gel[1] = 40  # after the arrival both candidates keep the bulb; where it slips one would have
+    mid_gel[2, 0] = 40
+    np.savez(
+        d / "seed_5.npz",
+        **arrays,
+        **{
+            bench.START_STATE: state,
+            bench.START_GEL: gel,
+            bench.MID_STATE: mid_state,
+            bench.MID_GEL: mid_gel,
+        },
+    )
     r = bench.group_room([d], tolerance=0.005)
-    assert (r["held_stage_steps"], r["held_from_arrival"]) == (3, [2])
-    assert r["held_stage_share"] == pytest.approx(0.75)
+    assert (r["held_stage_steps"], r["held_from_arrival"]) == (2, [2])
+    assert r["held_stage_share"] == pytest.approx(0.5)
+    assert (r["hold_losses"], r["hold_losses_some_candidate_kept"]) == (1, 1)  # lost after step 2
+    assert r["mean_kept_share_at_losses"] == pytest.approx(0.5)
+    assert r["per_episode"][0]["kept_shares_at_losses"] == [0.5]
+    with pytest.raises(ValueError, match="held_after"):
+        bench.episode_room(progress, hold, 0.005, held=held, held_after=np.ones((5, 3), bool))
     wipe = bench.group_room([_record(tmp_path / "w", {5: (progress, False, True)})], tolerance=0.005)
     assert "held_stage_steps" not in wipe
 
