@@ -17,7 +17,10 @@ that failed on the commanded side the run of steps with no room that ended it (s
 touched): the stage steps that do, per episode how many steering steps the hold lasts from the first
 stage step (the arrival over the cup), and the steps whose executed chunk loses the hold (held at its
 start, not at the next step's): at how many of them some candidate would have kept it (its state after
-the executed chunk, which the sets keep), and the mean share of candidates that would have.
+the executed chunk, which the sets keep), and the mean share of candidates that would have. With
+``--verifier``, a visual verifier's view of the hold: at every step that starts held and whose candidates
+split into some that keep the bulb and some that lose it, how often its best-scored candidate keeps it,
+on the real and on the imagined final frames, against the keepers' share (what a random pick gets).
 
     python benchmarks/candidate_room.py --candidates <dir>,<dir> <dir> --names n10 n20 \\
         --out benchmarks/results/diagnostics/candidate_room_wipe.json
@@ -27,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -59,6 +63,8 @@ START_GEL = "start.observation.images.gelsight"
 GEL_TOUCHED = 0.5
 #: each candidate's state and GelSight frame after the executed chunk (n_action_steps), (steps, N, ...)
 MID_STATE, MID_GEL = "mid.observation.state", "mid.observation.images.gelsight"
+#: the candidates' real and the world model's imagined final frames of a camera (steps, N, 3, H, W)
+FINAL_FRAMES = {"real": "frames.{}", "imagined": "imagined.{}"}
 #: the pipette's episode outcomes kept beside the paired ones: liquid put in the yellow or blue cup, spilled
 LIQUID = ("transferred", "spilled")
 
@@ -84,6 +90,28 @@ def held_steps(
     reference = gel.reshape(-1, *gel.shape[-3:])[0] if reference is None else np.asarray(reference, float)
     touched = np.abs(gel - reference).mean(axis=(-3, -2, -1)) > GEL_TOUCHED
     return (np.abs(widths - HELD_WIDTH[task]) < HELD_TOLERANCE) & touched
+
+
+def verifier_hold_picks(
+    held: np.ndarray,
+    held_after: np.ndarray,
+    frames: dict[str, np.ndarray],
+    texts: np.ndarray,
+    score: Callable[[np.ndarray, str], np.ndarray],
+) -> list[dict]:
+    """At each step that starts held (``held`` (steps,)) whose candidates split on keeping the hold
+    (``held_after`` (steps, N)): the keepers' share and, per source of ``frames`` ((steps, N, 3, H, W)
+    uint8), whether ``score(frames (N, 3, H, W) uint8, text) -> (N,)``'s best candidate keeps it."""
+    picks = []
+    for i in np.flatnonzero(held):
+        keep = np.asarray(held_after[i], dtype=bool)
+        if keep.all() or not keep.any():
+            continue
+        row = {"keepers_share": float(keep.mean())}
+        for source, f in frames.items():
+            row[f"{source}_pick_keeps"] = bool(keep[int(np.argmax(score(f[i], str(texts[i]))))])
+        picks.append(row)
+    return picks
 
 
 def mean_pairwise_distance(points: np.ndarray) -> float:
@@ -162,10 +190,11 @@ def episode_room(
 
 
 def directory_episodes(
-    directory: Path, tolerance: float, stage_margin: float | None = None
+    directory: Path, tolerance: float, stage_margin: float | None = None, verifier: tuple | None = None
 ) -> tuple[str, int, list[dict]]:
     """(task, N, per-episode room) of one ``lerobot-vital-record-candidates`` output directory; the stage
-    starts ``stage_margin`` above the task's hold progress (None: the task's default in :data:`STAGES`)."""
+    starts ``stage_margin`` above the task's hold progress (None: the task's default in :data:`STAGES`);
+    ``verifier`` (score, camera) adds :func:`verifier_hold_picks` where the hold is measured."""
     outcomes_file = directory / "episodes.jsonl"
     if not outcomes_file.is_file():
         raise FileNotFoundError(
@@ -190,6 +219,14 @@ def directory_episodes(
                 if held is not None and MID_STATE in z and MID_GEL in z:
                     held_after = held_steps(task, z[MID_STATE][..., -1], z[MID_GEL], z[START_GEL][0])
             room = episode_room(z["progress"], hold, tolerance, ends, done, held, held_after)
+            if verifier is not None and held_after is not None:
+                score, camera = verifier
+                frames = {}
+                for source, key in FINAL_FRAMES.items():
+                    if key.format(camera) not in z:
+                        raise KeyError(f"{path}: no {key.format(camera)!r} frames for --verifier")
+                    frames[source] = z[key.format(camera)]
+                room["verifier_hold_picks"] = verifier_hold_picks(held, held_after, frames, z["text"], score)
         if seed not in outcomes:
             raise KeyError(f"{path}: seed {seed} has no line in {outcomes_file}")
         outcome = {k: outcomes[seed][k] for k in (*PAIRED_KEYS, *LIQUID) if k in outcomes[seed]}
@@ -228,7 +265,8 @@ def summarise(episodes: list[dict]) -> dict:
         "median_final_no_room_run": float(np.median(stalled)) if stalled else float("nan"),
         **held_summary(episodes),
         "per_episode": [
-            {k: v for k, v in e.items() if k not in ("spreads", "end_distances")} for e in episodes
+            {k: v for k, v in e.items() if k not in ("spreads", "end_distances", "verifier_hold_picks")}
+            for e in episodes
         ],
     }
 
@@ -252,14 +290,31 @@ def held_summary(episodes: list[dict]) -> dict:
         summary["hold_losses"] = len(shares)
         summary["hold_losses_some_candidate_kept"] = sum(x > 0 for x in shares)
         summary["mean_kept_share_at_losses"] = float(np.mean(shares)) if shares else float("nan")
+    if all("verifier_hold_picks" in e for e in episodes):
+        picks = [x for e in episodes for x in e["verifier_hold_picks"]]
+        summary["verifier_hold"] = {
+            "split_steps": len(picks),
+            "keepers_share": float(np.mean([x["keepers_share"] for x in picks])) if picks else float("nan"),
+            **{
+                f"{source}_pick_keeps": float(np.mean([x[f"{source}_pick_keeps"] for x in picks]))
+                if picks
+                else float("nan")
+                for source in FINAL_FRAMES
+            },
+        }
     return summary
 
 
-def group_room(directories: list[Path], tolerance: float, stage_margin: float | None = None) -> dict:
+def group_room(
+    directories: list[Path],
+    tolerance: float,
+    stage_margin: float | None = None,
+    verifier: tuple | None = None,
+) -> dict:
     """One table row: the episodes of several directories (e.g. two seed ranges recorded side by side)."""
     tasks, sizes, episodes = set(), set(), []
     for directory in directories:
-        task, n, eps = directory_episodes(directory, tolerance, stage_margin)
+        task, n, eps = directory_episodes(directory, tolerance, stage_margin, verifier)
         tasks.add(task)
         sizes.add(n)
         episodes += eps
@@ -279,6 +334,25 @@ def group_room(directories: list[Path], tolerance: float, stage_margin: float | 
 def by_seed(row: dict) -> dict[tuple, dict]:
     """A row's episodes keyed as :func:`~lerobot_vital.experiment.report.paired_differences` pairs them."""
     return {(e["seed"],): e for e in row["per_episode"]}
+
+
+def load_verifier_score(spec: str) -> tuple[Callable[[np.ndarray, str], np.ndarray], str]:
+    """(score of uint8 frames (N, 3, H, W) under a text -> (N,), camera) of a ``path[@camera]`` visual
+    verifier; the camera defaults to the one it was trained on."""
+    import torch
+
+    from lerobot_vital.verifiers import load_visual_verifier
+
+    path, _, camera = spec.partition("@")
+    verifier = load_visual_verifier(path)
+    camera = camera or getattr(verifier.config, "image_key", "observation.images.front")
+
+    def score(frames: np.ndarray, text: str) -> np.ndarray:
+        with torch.inference_mode():
+            x = torch.from_numpy(np.asarray(frames)).float() / 255.0
+            return verifier.score(x, text).float().cpu().numpy()
+
+    return score, camera
 
 
 def main() -> None:
@@ -304,14 +378,22 @@ def main() -> None:
         default=None,
         help="a row name: every other row's outcomes paired episode by episode (by seed) against it",
     )
+    parser.add_argument(
+        "--verifier",
+        default=None,
+        help="a visual verifier directory (path[@camera]): does its best-scored candidate keep the hold?",
+    )
     parser.add_argument("--out", default=None, help="JSON output")
     args = parser.parse_args()
+    verifier = None
+    if args.verifier is not None:
+        verifier = load_verifier_score(args.verifier)
     names = args.names or [Path(d.split(",")[0]).name for d in args.candidates]
     if len(names) != len(args.candidates):
         raise ValueError(f"--names: {len(names)} names for {len(args.candidates)} --candidates directories")
     rows, results = [], {}
     for name, group in zip(names, args.candidates, strict=True):
-        r = group_room([Path(d) for d in group.split(",") if d], args.tolerance, args.stage_margin)
+        r = group_room([Path(d) for d in group.split(",") if d], args.tolerance, args.stage_margin, verifier)
         results[name] = r
         rows.append(
             [
@@ -363,6 +445,28 @@ def main() -> None:
         ],
         rows,
     )
+    seen = [(name, r["verifier_hold"]) for name, r in results.items() if "verifier_hold" in r]
+    if seen:
+        print(f"\ndoes {args.verifier}'s best candidate keep the hold (steps whose candidates split on it)?")
+        print_markdown_table(
+            [
+                "candidate sets",
+                "split steps",
+                "keepers' share (a random pick)",
+                "real frames",
+                "imagined frames",
+            ],
+            [
+                [
+                    name,
+                    str(v["split_steps"]),
+                    f"{100 * v['keepers_share']:.0f} %",
+                    f"{100 * v['real_pick_keeps']:.0f} %",
+                    f"{100 * v['imagined_pick_keeps']:.0f} %",
+                ]
+                for name, v in seen
+            ],
+        )
     paired = [(name, r[paired_key]) for name, r in results.items() if paired_key in r]
     if paired:
         keys = [k for k in PAIRED_KEYS if k in paired[0][1]]
@@ -376,7 +480,13 @@ def main() -> None:
         )
     if args.out:
         write_json(
-            args.out, {"tolerance": args.tolerance, "stage_margin": args.stage_margin, "results": results}
+            args.out,
+            {
+                "tolerance": args.tolerance,
+                "stage_margin": args.stage_margin,
+                **({"verifier": args.verifier} if args.verifier else {}),
+                "results": results,
+            },
         )
 
 

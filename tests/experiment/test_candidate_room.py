@@ -149,6 +149,22 @@ def test_pipette_counts_the_stage_steps_that_start_with_the_bulb_held(tmp_path):
     assert (r["hold_losses"], r["hold_losses_some_candidate_kept"]) == (1, 1)  # lost after step 2
     assert r["mean_kept_share_at_losses"] == pytest.approx(0.5)
     assert r["per_episode"][0]["kept_shares_at_losses"] == [0.5]
+    # a verifier that scores the brightest frame best: on the real frames it picks the candidate that keeps
+    # the bulb at the one step whose candidates split on it, on the imagined ones the other
+    real = np.zeros((len(progress), 2, 3, 4, 4), np.uint8)
+    real[:, 0] = 200
+    with np.load(d / "seed_5.npz") as z:
+        arrays = dict(z)
+    np.savez(
+        d / "seed_5.npz",
+        **arrays,
+        **{"frames.front": real, "imagined.front": real[:, ::-1], "text": np.array(["transfer"] * 5)},
+    )
+    brightest = (lambda frames, text: frames.reshape(len(frames), -1).mean(1)), "front"
+    v = bench.group_room([d], tolerance=0.005, verifier=brightest)["verifier_hold"]
+    assert v == {"split_steps": 1, "keepers_share": 0.5, "real_pick_keeps": 1.0, "imagined_pick_keeps": 0.0}
+    with pytest.raises(KeyError, match="frames.wrist"):
+        bench.group_room([d], tolerance=0.005, verifier=(brightest[0], "wrist"))
     with pytest.raises(ValueError, match="held_after"):
         bench.episode_room(progress, hold, 0.005, held=held, held_after=np.ones((5, 3), bool))
     wipe = bench.group_room([_record(tmp_path / "w", {5: (progress, False, True)})], tolerance=0.005)
