@@ -54,7 +54,7 @@ from lerobot_vital.experiment.diagnostics import (
     write_json,
 )
 from lerobot_vital.scripts.train_latent_verifier import held_out_ranking
-from lerobot_vital.verifiers import load_visual_verifier
+from lerobot_vital.verifiers import load_visual_verifier, load_visual_verifier_on_camera
 from lerobot_vital.verifiers.candidates import (
     CandidateSets,
     candidate_files,
@@ -67,12 +67,7 @@ from lerobot_vital.world_model import load_world_model
 def load_spec(spec: str) -> list[tuple]:
     """(verifier, camera) of each ``path[@camera]`` of ``spec`` (joined by ``+``); the camera defaults to the
     one the verifier was trained on."""
-    parts = []
-    for item in spec.split("+"):
-        path, _, camera = item.partition("@")
-        verifier = load_visual_verifier(path)
-        parts.append((verifier, camera or getattr(verifier.config, "image_key", "observation.images.front")))
-    return parts
+    return [load_visual_verifier_on_camera(item) for item in spec.split("+")]
 
 
 def spec_scores(parts: list[tuple], sets: CandidateSets, source: str) -> np.ndarray:

@@ -341,11 +341,9 @@ def load_verifier_score(spec: str) -> tuple[Callable[[np.ndarray, str], np.ndarr
     verifier; the camera defaults to the one it was trained on."""
     import torch
 
-    from lerobot_vital.verifiers import load_visual_verifier
+    from lerobot_vital.verifiers import load_visual_verifier_on_camera
 
-    path, _, camera = spec.partition("@")
-    verifier = load_visual_verifier(path)
-    camera = camera or getattr(verifier.config, "image_key", "observation.images.front")
+    verifier, camera = load_visual_verifier_on_camera(spec)
 
     def score(frames: np.ndarray, text: str) -> np.ndarray:
         with torch.inference_mode():

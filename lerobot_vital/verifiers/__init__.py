@@ -84,6 +84,14 @@ def load_visual_verifier(
     return model.to(device).eval() if device else model.eval()
 
 
+def load_visual_verifier_on_camera(spec: str, device: str | None = None) -> tuple[VisualVerifier, str]:
+    """(verifier, camera) of ``path[@camera]``: :func:`load_visual_verifier` of the path, and the camera given
+    or else the one the verifier was trained on (its config's ``image_key``; the front camera without one)."""
+    path, _, camera = str(spec).partition("@")
+    verifier = load_visual_verifier(path, device)
+    return verifier, camera or getattr(verifier.config, "image_key", "observation.images.front")
+
+
 def load_tactile_verifier(
     path_or_spec: str | Path, device: str | None = None, **overrides: Any
 ) -> TactileVerifier:
@@ -122,4 +130,5 @@ __all__ = [
     "VitalProgressRewardModel",
     "load_tactile_verifier",
     "load_visual_verifier",
+    "load_visual_verifier_on_camera",
 ]

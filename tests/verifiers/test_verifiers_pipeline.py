@@ -8,7 +8,11 @@ import torch
 from conftest import FRONT, GEL, STATE, ToyWorldModel
 
 from lerobot_vital.scripts import eval_verifiers, train_verifiers
-from lerobot_vital.verifiers import load_tactile_verifier, load_visual_verifier
+from lerobot_vital.verifiers import (
+    load_tactile_verifier,
+    load_visual_verifier,
+    load_visual_verifier_on_camera,
+)
 from lerobot_vital.verifiers.data import (
     encode_episode,
     load_episodes,
@@ -111,6 +115,10 @@ def test_train_and_eval_end_to_end(toy_dataset_root, tiny_text_encoder_dir, tmp_
     assert len(info["val_episodes"]) >= 2 and held_out == groups
     assert set(info["tactile"]["contact_state_counts"]) >= {"no_contact", "light", "firm"}
     visual = load_visual_verifier(out / "visual")
+    # path[@camera]: the camera it was trained on unless one is named
+    assert load_visual_verifier_on_camera(str(out / "visual"))[1] == visual.config.image_key
+    on_wrist, camera = load_visual_verifier_on_camera(f"{out / 'visual'}@observation.images.wrist")
+    assert camera == "observation.images.wrist" and isinstance(on_wrist, type(visual))
     tactile = load_tactile_verifier(out / "tactile")
     assert tactile.config.latent_dim == 3
 
