@@ -114,6 +114,12 @@ def verifier_hold_picks(
     return picks
 
 
+def leading_run(flags: np.ndarray) -> int:
+    """How many of ``flags`` are true before the first false one."""
+    flags = np.asarray(flags, dtype=bool)
+    return int(flags.argmin()) if not flags.all() else len(flags)
+
+
 def mean_pairwise_distance(points: np.ndarray) -> float:
     """(N, D) -> the mean Euclidean distance over the N * (N - 1) ordered pairs of distinct points."""
     n = len(points)
@@ -153,11 +159,7 @@ def episode_room(
     spread = progress.max(axis=1) - low
     stage = (low >= hold) & (low < done)
     no_room = stage & (spread < tolerance)
-    final_run = 0
-    for flag in no_room[::-1]:
-        if not flag:
-            break
-        final_run += 1
+    final_run = leading_run(no_room[::-1])
     ends = (
         []
         if end_positions is None
@@ -174,13 +176,8 @@ def episode_room(
     }
     if held is not None:
         held = np.asarray(held, dtype=bool)
-        arrival_run = 0
-        for flag in held[np.argmax(stage) :] if stage.any() else []:
-            if not flag:
-                break
-            arrival_run += 1
         room["held_stage_steps"] = int((stage & held).sum())
-        room["held_from_arrival"] = arrival_run
+        room["held_from_arrival"] = leading_run(held[np.argmax(stage) :]) if stage.any() else 0
         if held_after is not None:
             if np.shape(held_after) != progress.shape:
                 raise ValueError(f"held_after: expected {progress.shape}, got {np.shape(held_after)}")
@@ -215,9 +212,10 @@ def directory_episodes(
             ends = z[END_STATE][..., :3] if END_STATE in z else None
             held = held_after = None
             if START_STATE in z and START_GEL in z:
-                held = held_steps(task, z[START_STATE][:, -1], z[START_GEL])
+                gel = z[START_GEL]
+                held = held_steps(task, z[START_STATE][:, -1], gel)
                 if held is not None and MID_STATE in z and MID_GEL in z:
-                    held_after = held_steps(task, z[MID_STATE][..., -1], z[MID_GEL], z[START_GEL][0])
+                    held_after = held_steps(task, z[MID_STATE][..., -1], z[MID_GEL], gel[0])
             room = episode_room(z["progress"], hold, tolerance, ends, done, held, held_after)
             if verifier is not None and held_after is not None:
                 score, camera = verifier
