@@ -402,7 +402,8 @@ class PipetteTask(SimTask):
     visual success: the first coloured cup visited is the commanded one and the dropper is back on the red
     cup. contact success: >= `TRANSFER_FRACTION` of the liquid went into the yellow or blue cup and at most
     `SPILL_TOLERANCE` of it was spilled. progress: half for the transfer (`REACH_WEIGHT` of it for bringing
-    the tip to the commanded cup, the rest for filling it), half for bringing the dropper back.
+    the tip of the held dropper to the commanded cup, the rest for filling it), half for bringing the dropper
+    back; carrying earns progress only while the dropper is grasped.
     """
 
     name = "pipette"
@@ -520,17 +521,20 @@ class PipetteTask(SimTask):
             self.spilled <= self.SPILL_TOLERANCE * self.volume
         )
         goal_fill = min(self.received[self.goal] / (self.TRANSFER_FRACTION * self.volume), 1.0)
-        # The transfer stage rises as the tip nears the commanded cup (REACH_WEIGHT there, above the phase
-        # threshold 0.7, so "grasp heavily" starts on arrival, before the squeeze) and ends with the fill.
+        # The transfer stage rises as the held dropper's tip nears the commanded cup (REACH_WEIGHT there,
+        # above the phase threshold 0.7, so "grasp heavily" starts on arrival, before the squeeze) and ends
+        # with the fill. Carrying counts only while the dropper is held: one dropped by the cup has brought
+        # nothing there (nor one dropped on the way back).
         reach_dist = max(np.linalg.norm(self.tip()[:2] - self.cups[self.goal]) - self.CUP_REACH, 0.0)
         reach = 1.0 - min(reach_dist / max(self.start_distance - self.CUP_REACH, 1e-6), 1.0)
+        reach *= self.grasped
         transfer = (
             1.0 if goal_fill >= 1.0 else self.REACH_WEIGHT * reach + (1.0 - self.REACH_WEIGHT) * goal_fill
         )
         back = 0.0
         if goal_fill >= 1.0:
             dist = np.linalg.norm(self.tip()[:2] - self.red_cup())
-            back = 1.0 if returned else 0.8 * (1.0 - min(dist / 0.3, 1.0))
+            back = 1.0 if returned else 0.8 * (1.0 - min(dist / 0.3, 1.0)) * self.grasped
         return {
             "visual_success": bool(self.first_cup == self.goal and returned),
             "contact_success": bool(contact_success),

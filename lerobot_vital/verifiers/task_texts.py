@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
+
 PhaseDict = dict[str, Any]
 
 
@@ -69,6 +71,33 @@ def visual_stages(instruction: str, plans: dict[str, dict[str, Any]] | None = No
 def stage_progress(progress: float, num_stages: int, stage: int) -> float:
     """Progress of visual stage ``stage`` when the episode's progress in [0, 1] spans all stages evenly."""
     return min(max(progress * num_stages - stage, 0.0), 1.0)
+
+
+def text_stage(text: str, plans: dict[str, dict[str, Any]] | None = None) -> tuple[int, int]:
+    """(stage, number of stages) of a visual objective in the plan it belongs to: the pipette's transfer text
+    is stage 0 of 2, its return text stage 1 of 2; a text of no multi-stage plan is stage 0 of 1."""
+    plans = DEFAULT_PHASE_PLANS if plans is None else plans
+    for instruction in plans:
+        stages = visual_stages(instruction, plans)
+        if text in stages:
+            return stages.index(text), len(stages)
+    return 0, 1
+
+
+def stage_targets(
+    progress: np.ndarray, texts: list[str], plans: dict[str, dict[str, Any]] | None = None
+) -> np.ndarray:
+    """The progress of each row's own visual stage (:func:`stage_progress`): ``progress`` (S, ...) of the
+    whole task, ``texts`` (S,) the rows' visual objectives. What a text-conditioned progress score is
+    trained to, so that a phase threshold on it reads the stage the text names."""
+    progress = np.asarray(progress, np.float64)
+    if len(texts) != len(progress):
+        raise ValueError(f"texts: {len(texts)} for {len(progress)} rows of progress")
+    out = np.empty_like(progress)
+    for i, text in enumerate(texts):
+        stage, num = text_stage(text, plans)
+        out[i] = np.clip(progress[i] * num - stage, 0.0, 1.0)
+    return out.astype(np.float32)
 
 
 def rival_texts(text: str, groups: list[list[str]] | None = None) -> list[str]:

@@ -304,6 +304,29 @@ def test_pipette_transfer_stage_passes_the_phase_threshold_before_the_squeeze(en
     assert max(stage_progress(i["progress"], 2, 0) for i in wrong) < 0.5
 
 
+def test_pipette_dropper_dropped_by_the_cup_earns_no_transfer_progress(envs):
+    """Carrying counts only while the dropper is held: the expert brings it over the commanded cup, then
+    the gripper opens there; the tip stays by the cup, the transfer stage's progress goes with the grasp."""
+    from lerobot_vital.experiment.diagnostics import goal_hold_progress
+
+    env = envs["pipette"]
+    obs, info = env.reset(seed=1, options={"goal": "yellow"})
+    expert = ScriptedExpert(env, "good", seed=1)
+    expert.reset()
+    while info["progress"] < goal_hold_progress("pipette") - 1e-6:
+        obs, _, terminated, truncated, info = env.step(expert.act(obs))
+        assert not (terminated or truncated), "the expert never reached the commanded cup"
+    task = env.task_logic
+    assert task.grasped and info["transferred"] == 0.0
+    open_gripper = np.zeros(7, np.float32)
+    open_gripper[6] = -1.0
+    for _ in range(15):
+        obs, _, _, _, info = env.step(open_gripper)
+    assert not task.grasped
+    assert np.linalg.norm(task.tip()[:2] - task.cups["yellow"]) < 2 * task.CUP_REACH  # dropped by the cup
+    assert info["progress"] == pytest.approx(0.0, abs=1e-6)
+
+
 def test_wipe_progress_rises_with_the_grasp_and_the_carry_before_any_mark_is_erased(envs):
     """The wiping progress counts the stages a progress model sees (eraser held, carried to the commanded
     region) before the erasing share, so it is not flat through the first third of an episode; carrying

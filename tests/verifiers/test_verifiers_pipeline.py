@@ -3,6 +3,7 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from conftest import FRONT, GEL, STATE, ToyWorldModel
@@ -52,6 +53,25 @@ def test_follow_phases_threshold_then_hold():
 def test_stage_progress_split():
     assert stage_progress(0.25, 2, 0) == 0.5 and stage_progress(0.25, 2, 1) == 0.0
     assert stage_progress(0.75, 2, 0) == 1.0 and stage_progress(0.75, 2, 1) == 0.5
+
+
+def test_candidate_targets_are_the_progress_of_the_text_s_own_stage():
+    """A text-conditioned head's target for a set is its text's stage progress: the pipette's transfer
+    text reads the first half of the task's progress (the arrival over the cup, 0.375, is 0.75 of it, past
+    the phase threshold), its return text the second; a single-stage text reads the progress as it is."""
+    from lerobot_vital.verifiers.task_texts import stage_targets, text_stage
+
+    transfer, back = "transfer the liquid to the blue cup", "put the dropper back to the red cup"
+    assert text_stage(transfer) == (0, 2) and text_stage(back) == (1, 2)
+    assert text_stage("wipe the orange marks") == (0, 1) and text_stage("an unknown objective") == (0, 1)
+    progress = np.array([[0.375, 0.0, 0.6], [0.75, 0.5, 1.0], [0.3, 0.0, 1.0]])
+    got = stage_targets(progress, [transfer, back, "wipe the orange marks"])
+    np.testing.assert_allclose(got, [[0.75, 0.0, 1.0], [0.5, 0.0, 1.0], [0.3, 0.0, 1.0]], atol=1e-6)
+    for i, text in enumerate([transfer, back]):
+        stage, num = text_stage(text)
+        np.testing.assert_allclose(got[i], [stage_progress(p, num, stage) for p in progress[i]], atol=1e-6)
+    with pytest.raises(ValueError, match="texts: 2 for 3 rows"):
+        stage_targets(progress, [transfer, back])
 
 
 def test_dataset_loading_and_targets(toy_dataset_root):
