@@ -20,7 +20,10 @@ start, not at the next step's): at how many of them some candidate would have ke
 the executed chunk, which the sets keep), and the mean share of candidates that would have. With
 ``--verifier``, a visual verifier's view of the hold: at every step that starts held and whose candidates
 split into some that keep the bulb and some that lose it, how often its best-scored candidate keeps it,
-on the real and on the imagined final frames, against the keepers' share (what a random pick gets).
+on the real and on the imagined final frames, against the keepers' share (what a random pick gets); with
+``--latent_verifier`` (and the ``--policy_path`` it is for) the same for a latent progress head, on the
+candidates imagined again as that policy imagines them (``--imagined_cache``: its trainer's ``imagined/``,
+whose held-out sets are the draw of ``--latent_seed`` 1).
 
     python benchmarks/candidate_room.py --candidates <dir>,<dir> <dir> --names n10 n20 \\
         --out benchmarks/results/diagnostics/candidate_room_wipe.json
@@ -93,25 +96,42 @@ def held_steps(
 
 
 def verifier_hold_picks(
-    held: np.ndarray,
-    held_after: np.ndarray,
-    frames: dict[str, np.ndarray],
-    texts: np.ndarray,
-    score: Callable[[np.ndarray, str], np.ndarray],
+    held: np.ndarray, held_after: np.ndarray, scores: dict[str, np.ndarray]
 ) -> list[dict]:
     """At each step that starts held (``held`` (steps,)) whose candidates split on keeping the hold
-    (``held_after`` (steps, N)): the keepers' share and, per source of ``frames`` ((steps, N, 3, H, W)
-    uint8), whether ``score(frames (N, 3, H, W) uint8, text) -> (N,)``'s best candidate keeps it."""
+    (``held_after`` (steps, N)): the keepers' share and, per source of a verifier's ``scores`` ((steps, N)
+    each: of the real final frames, of the imagined ones), whether its best-scored candidate keeps it."""
     picks = []
     for i in np.flatnonzero(held):
         keep = np.asarray(held_after[i], dtype=bool)
         if keep.all() or not keep.any():
             continue
         row = {"keepers_share": float(keep.mean())}
-        for source, f in frames.items():
-            row[f"{source}_pick_keeps"] = bool(keep[int(np.argmax(score(f[i], str(texts[i]))))])
+        for source, sc in scores.items():
+            row[f"{source}_pick_keeps"] = bool(keep[int(np.argmax(sc[i]))])
         picks.append(row)
     return picks
+
+
+#: a verifier's scores of one candidate file's candidates: (its path, the open ``.npz``) -> source ->
+#: (steps, N), the sources of :data:`FINAL_FRAMES` it scores
+SetScorer = Callable[[Path, "np.lib.npyio.NpzFile"], dict[str, np.ndarray]]
+
+
+def frame_scorer(score: Callable[[np.ndarray, str], np.ndarray], camera: str) -> SetScorer:
+    """A :data:`SetScorer` of a frame verifier ``score(frames (N, 3, H, W) uint8, text) -> (N,)`` on
+    ``camera``'s real and imagined final frames."""
+
+    def scores(path: Path, z) -> dict[str, np.ndarray]:
+        out = {}
+        for source, key in FINAL_FRAMES.items():
+            if key.format(camera) not in z:
+                raise KeyError(f"{path}: no {key.format(camera)!r} frames for --verifier")
+            frames = z[key.format(camera)]
+            out[source] = np.stack([score(f, str(t)) for f, t in zip(frames, z["text"], strict=True)])
+        return out
+
+    return scores
 
 
 def leading_run(flags: np.ndarray) -> int:
@@ -187,11 +207,11 @@ def episode_room(
 
 
 def directory_episodes(
-    directory: Path, tolerance: float, stage_margin: float | None = None, verifier: tuple | None = None
+    directory: Path, tolerance: float, stage_margin: float | None = None, verifier: SetScorer | None = None
 ) -> tuple[str, int, list[dict]]:
     """(task, N, per-episode room) of one ``lerobot-vital-record-candidates`` output directory; the stage
     starts ``stage_margin`` above the task's hold progress (None: the task's default in :data:`STAGES`);
-    ``verifier`` (score, camera) adds :func:`verifier_hold_picks` where the hold is measured."""
+    ``verifier`` adds :func:`verifier_hold_picks` of its scores where the hold is measured."""
     outcomes_file = directory / "episodes.jsonl"
     if not outcomes_file.is_file():
         raise FileNotFoundError(
@@ -218,13 +238,7 @@ def directory_episodes(
                     held_after = held_steps(task, z[MID_STATE][..., -1], z[MID_GEL], gel[0])
             room = episode_room(z["progress"], hold, tolerance, ends, done, held, held_after)
             if verifier is not None and held_after is not None:
-                score, camera = verifier
-                frames = {}
-                for source, key in FINAL_FRAMES.items():
-                    if key.format(camera) not in z:
-                        raise KeyError(f"{path}: no {key.format(camera)!r} frames for --verifier")
-                    frames[source] = z[key.format(camera)]
-                room["verifier_hold_picks"] = verifier_hold_picks(held, held_after, frames, z["text"], score)
+                room["verifier_hold_picks"] = verifier_hold_picks(held, held_after, verifier(path, z))
         if seed not in outcomes:
             raise KeyError(f"{path}: seed {seed} has no line in {outcomes_file}")
         outcome = {k: outcomes[seed][k] for k in (*PAIRED_KEYS, *LIQUID) if k in outcomes[seed]}
@@ -298,6 +312,7 @@ def held_summary(episodes: list[dict]) -> dict:
                 if picks
                 else float("nan")
                 for source in FINAL_FRAMES
+                if not picks or f"{source}_pick_keeps" in picks[0]
             },
         }
     return summary
@@ -307,7 +322,7 @@ def group_room(
     directories: list[Path],
     tolerance: float,
     stage_margin: float | None = None,
-    verifier: tuple | None = None,
+    verifier: SetScorer | None = None,
 ) -> dict:
     """One table row: the episodes of several directories (e.g. two seed ranges recorded side by side)."""
     tasks, sizes, episodes = set(), set(), []
@@ -334,9 +349,9 @@ def by_seed(row: dict) -> dict[tuple, dict]:
     return {(e["seed"],): e for e in row["per_episode"]}
 
 
-def load_verifier_score(spec: str) -> tuple[Callable[[np.ndarray, str], np.ndarray], str]:
-    """(score of uint8 frames (N, 3, H, W) under a text -> (N,), camera) of a ``path[@camera]`` visual
-    verifier; the camera defaults to the one it was trained on."""
+def load_verifier_score(spec: str) -> SetScorer:
+    """The :data:`SetScorer` of a ``path[@camera]`` visual verifier on frames; the camera defaults to the one
+    it was trained on."""
     import torch
 
     from lerobot_vital.verifiers import load_visual_verifier_on_camera
@@ -348,7 +363,35 @@ def load_verifier_score(spec: str) -> tuple[Callable[[np.ndarray, str], np.ndarr
             x = torch.from_numpy(np.asarray(frames)).float() / 255.0
             return verifier.score(x, text).float().cpu().numpy()
 
-    return score, camera
+    return frame_scorer(score, camera)
+
+
+def load_latent_scorer(verifier_path: str, policy_path: str, cache: str | None, seed: int) -> SetScorer:
+    """The :data:`SetScorer` of a latent progress head (``lerobot-vital-train-latent-verifier``) for the
+    steered policy ``policy_path``: every candidate imagined again as that policy imagines it (the draw of
+    ``seed``; kept in ``cache``, so a trainer's ``imagined/`` directory with its seed, 1 for its held-out
+    sets, is read rather than imagined again), its final latents scored: source ``imagined`` only."""
+    import tempfile
+
+    from lerobot_vital.experiment.diagnostics import load_steered
+    from lerobot_vital.scripts.train_latent_verifier import imagined_latents
+    from lerobot_vital.verifiers.training import score_latent_sets
+
+    # the policy steering with the head checks that it reads this world model's latents
+    policy, _, _ = load_steered(
+        policy_path, "visual_lookahead", lookahead_draws=1, visual_verifier_path=verifier_path
+    )
+    head = policy.visual_verifier
+    if not hasattr(head, "score_latents"):
+        raise ValueError(f"--latent_verifier {verifier_path}: not a latent progress verifier")
+    keys = [*head.latent_keys, *([head.config.state_key] if head.config.state_key else [])]
+    store = Path(cache) if cache else Path(tempfile.mkdtemp(prefix="imagined_"))
+
+    def scores(path: Path, z) -> dict[str, np.ndarray]:
+        (draw,), _, texts = imagined_latents([path], policy, policy_path, store, 1, seed, keys)
+        return {"imagined": score_latent_sets(head, draw, texts)}
+
+    return scores
 
 
 def main() -> None:
@@ -379,11 +422,31 @@ def main() -> None:
         default=None,
         help="a visual verifier directory (path[@camera]): does its best-scored candidate keep the hold?",
     )
+    parser.add_argument(
+        "--latent_verifier",
+        default=None,
+        help="a latent progress head directory, with --policy_path: does its best-scored candidate keep the hold?",
+    )
+    parser.add_argument("--policy_path", default=None, help="the steered policy the latent head is for")
+    parser.add_argument(
+        "--imagined_cache",
+        default=None,
+        help="where the latent head's imagined latents are kept (its trainer's imagined/ directory)",
+    )
+    parser.add_argument("--latent_seed", type=int, default=1, help="the imagination's draw seed")
     parser.add_argument("--out", default=None, help="JSON output")
     args = parser.parse_args()
+    if args.verifier is not None and args.latent_verifier is not None:
+        raise ValueError("--verifier and --latent_verifier: give one of them")
     verifier = None
     if args.verifier is not None:
         verifier = load_verifier_score(args.verifier)
+    if args.latent_verifier is not None:
+        if args.policy_path is None:
+            raise ValueError("--latent_verifier: give the steered policy it is for (--policy_path=...)")
+        verifier = load_latent_scorer(
+            args.latent_verifier, args.policy_path, args.imagined_cache, args.latent_seed
+        )
     names = args.names or [Path(d.split(",")[0]).name for d in args.candidates]
     if len(names) != len(args.candidates):
         raise ValueError(f"--names: {len(names)} names for {len(args.candidates)} --candidates directories")
@@ -443,7 +506,8 @@ def main() -> None:
     )
     seen = [(name, r["verifier_hold"]) for name, r in results.items() if "verifier_hold" in r]
     if seen:
-        print(f"\ndoes {args.verifier}'s best candidate keep the hold (steps whose candidates split on it)?")
+        which = args.verifier or args.latent_verifier
+        print(f"\ndoes {which}'s best candidate keep the hold (steps whose candidates split on it)?")
         print_markdown_table(
             [
                 "candidate sets",
@@ -457,8 +521,10 @@ def main() -> None:
                     name,
                     str(v["split_steps"]),
                     f"{100 * v['keepers_share']:.0f} %",
-                    f"{100 * v['real_pick_keeps']:.0f} %",
-                    f"{100 * v['imagined_pick_keeps']:.0f} %",
+                    *(
+                        f"{100 * v[f'{source}_pick_keeps']:.0f} %" if f"{source}_pick_keeps" in v else "-"
+                        for source in FINAL_FRAMES
+                    ),
                 ]
                 for name, v in seen
             ],
@@ -481,6 +547,11 @@ def main() -> None:
                 "tolerance": args.tolerance,
                 "stage_margin": args.stage_margin,
                 **({"verifier": args.verifier} if args.verifier else {}),
+                **(
+                    {"latent_verifier": args.latent_verifier, "policy_path": args.policy_path}
+                    if args.latent_verifier
+                    else {}
+                ),
                 "results": results,
             },
         )

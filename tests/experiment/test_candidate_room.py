@@ -160,11 +160,19 @@ def test_pipette_counts_the_stage_steps_that_start_with_the_bulb_held(tmp_path):
         **arrays,
         **{"frames.front": real, "imagined.front": real[:, ::-1], "text": np.array(["transfer"] * 5)},
     )
-    brightest = (lambda frames, text: frames.reshape(len(frames), -1).mean(1)), "front"
+
+    def brightness(frames, text):
+        return frames.reshape(len(frames), -1).mean(1)
+
+    brightest = bench.frame_scorer(brightness, "front")
     v = bench.group_room([d], tolerance=0.005, verifier=brightest)["verifier_hold"]
     assert v == {"split_steps": 1, "keepers_share": 0.5, "real_pick_keeps": 1.0, "imagined_pick_keeps": 0.0}
     with pytest.raises(KeyError, match="frames.wrist"):
-        bench.group_room([d], tolerance=0.005, verifier=(brightest[0], "wrist"))
+        bench.group_room([d], tolerance=0.005, verifier=bench.frame_scorer(brightness, "wrist"))
+    # a verifier of the imagination alone (a latent head) reports that source only
+    second = np.tile([[0.0, 1.0]], (len(progress), 1))
+    v = bench.group_room([d], tolerance=0.005, verifier=lambda path, z: {"imagined": second})["verifier_hold"]
+    assert v == {"split_steps": 1, "keepers_share": 0.5, "imagined_pick_keeps": 0.0}
     with pytest.raises(ValueError, match="held_after"):
         bench.episode_room(progress, hold, 0.005, held=held, held_after=np.ones((5, 3), bool))
     wipe = bench.group_room([_record(tmp_path / "w", {5: (progress, False, True)})], tolerance=0.005)
