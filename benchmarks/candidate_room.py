@@ -23,7 +23,10 @@ split into some that keep the bulb and some that lose it, how often its best-sco
 on the real and on the imagined final frames, against the keepers' share (what a random pick gets); with
 ``--latent_verifier`` (and the ``--policy_path`` it is for) the same for a latent progress head, on the
 candidates imagined again as that policy imagines them (``--imagined_cache``: its trainer's ``imagined/``,
-whose held-out sets are the draw of ``--latent_seed`` 1).
+whose held-out sets are the draw of ``--latent_seed`` 1). And whether the world model imagines the drop:
+at the steps that start held and whose candidates split on holding at the end of the lookahead, how well
+the touch of each candidate's final GelSight frame (its difference from the untouched one) separates those
+that hold from those that dropped it (AUC), the real frame's and the imagined one's.
 
     python benchmarks/candidate_room.py --candidates <dir>,<dir> <dir> --names n10 n20 \\
         --out benchmarks/results/diagnostics/candidate_room_wipe.json
@@ -66,6 +69,7 @@ START_GEL = "start.observation.images.gelsight"
 GEL_TOUCHED = 0.5
 #: each candidate's state and GelSight frame after the executed chunk (n_action_steps), (steps, N, ...)
 MID_STATE, MID_GEL = "mid.observation.state", "mid.observation.images.gelsight"
+END_GEL, GEL_CAMERA = "end.observation.images.gelsight", "observation.images.gelsight"
 #: the candidates' real and the world model's imagined final frames of a camera (steps, N, 3, H, W)
 FINAL_FRAMES = {"real": "frames.{}", "imagined": "imagined.{}"}
 #: the pipette's episode outcomes kept beside the paired ones: liquid put in the yellow or blue cup, spilled
@@ -90,9 +94,37 @@ def held_steps(
     widths, gel = np.asarray(widths, dtype=float), np.asarray(gel, dtype=float)
     if gel.ndim != widths.ndim + 3 or gel.shape[: widths.ndim] != widths.shape:
         raise ValueError(f"gel: expected {widths.shape} + (3, H, W) frames, got shape {gel.shape}")
-    reference = gel.reshape(-1, *gel.shape[-3:])[0] if reference is None else np.asarray(reference, float)
-    touched = np.abs(gel - reference).mean(axis=(-3, -2, -1)) > GEL_TOUCHED
+    reference = gel.reshape(-1, *gel.shape[-3:])[0] if reference is None else reference
+    touched = gel_touch(gel, reference) > GEL_TOUCHED
     return (np.abs(widths - HELD_WIDTH[task]) < HELD_TOLERANCE) & touched
+
+
+def gel_touch(gel: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """(..., 3, H, W) GelSight frames -> (...) their mean absolute difference from ``reference`` (3, H, W),
+    an untouched frame, in image levels."""
+    return np.abs(np.asarray(gel, dtype=float) - np.asarray(reference, dtype=float)).mean(axis=(-3, -2, -1))
+
+
+def separation_auc(score: np.ndarray, positive: np.ndarray) -> float:
+    """The probability that a random positive scores above a random negative (ties count half)."""
+    score, positive = np.asarray(score, dtype=float), np.asarray(positive, dtype=bool)
+    pos, neg = score[positive], score[~positive]
+    if len(pos) == 0 or len(neg) == 0:
+        return float("nan")
+    return float((pos[:, None] > neg[None]).mean() + 0.5 * (pos[:, None] == neg[None]).mean())
+
+
+def end_hold_touch(held: np.ndarray, held_end: np.ndarray, touches: dict[str, np.ndarray]) -> dict[str, list]:
+    """The candidates of the steps that start held (``held`` (steps,)) and split on holding at the end of
+    the lookahead (``held_end`` (steps, N)): ``held`` whether each still holds, and per source of final
+    GelSight frames (``touches``: (steps, N) their :func:`gel_touch`) how touched its frame is. Whether the
+    imagined gel tells the candidates that keep the object from those that drop it is whether the world
+    model imagines the drop at all."""
+    rows = [i for i in np.flatnonzero(held) if held_end[i].any() and not held_end[i].all()]
+    out = {"held": [bool(x) for i in rows for x in held_end[i]]}
+    for source, t in touches.items():
+        out[source] = [float(x) for i in rows for x in t[i]]
+    return out
 
 
 def verifier_hold_picks(
@@ -237,6 +269,14 @@ def directory_episodes(
                 if held is not None and MID_STATE in z and MID_GEL in z:
                     held_after = held_steps(task, z[MID_STATE][..., -1], z[MID_GEL], gel[0])
             room = episode_room(z["progress"], hold, tolerance, ends, done, held, held_after)
+            if held is not None and END_STATE in z and END_GEL in z:
+                held_end = held_steps(task, z[END_STATE][..., -1], z[END_GEL], gel[0])
+                touches = {
+                    source: gel_touch(z[key.format(GEL_CAMERA)], gel[0])
+                    for source, key in FINAL_FRAMES.items()
+                    if key.format(GEL_CAMERA) in z
+                }
+                room["end_hold_touch"] = end_hold_touch(held, held_end, touches)
             if verifier is not None and held_after is not None:
                 room["verifier_hold_picks"] = verifier_hold_picks(held, held_after, verifier(path, z))
         if seed not in outcomes:
@@ -277,7 +317,11 @@ def summarise(episodes: list[dict]) -> dict:
         "median_final_no_room_run": float(np.median(stalled)) if stalled else float("nan"),
         **held_summary(episodes),
         "per_episode": [
-            {k: v for k, v in e.items() if k not in ("spreads", "end_distances", "verifier_hold_picks")}
+            {
+                k: v
+                for k, v in e.items()
+                if k not in ("spreads", "end_distances", "verifier_hold_picks", "end_hold_touch")
+            }
             for e in episodes
         ],
     }
@@ -302,6 +346,19 @@ def held_summary(episodes: list[dict]) -> dict:
         summary["hold_losses"] = len(shares)
         summary["hold_losses_some_candidate_kept"] = sum(x > 0 for x in shares)
         summary["mean_kept_share_at_losses"] = float(np.mean(shares)) if shares else float("nan")
+    if all("end_hold_touch" in e for e in episodes):
+        pooled = {
+            k: [x for e in episodes for x in e["end_hold_touch"].get(k, [])] for k in ("held", *FINAL_FRAMES)
+        }
+        summary["end_hold_touch"] = {
+            "candidates": len(pooled["held"]),
+            "held_share": float(np.mean(pooled["held"])) if pooled["held"] else float("nan"),
+            **{
+                f"{source}_touch_auc": separation_auc(pooled[source], pooled["held"])
+                for source in FINAL_FRAMES
+                if len(pooled[source]) == len(pooled["held"])
+            },
+        }
     if all("verifier_hold_picks" in e for e in episodes):
         picks = [x for e in episodes for x in e["verifier_hold_picks"]]
         summary["verifier_hold"] = {
@@ -527,6 +584,26 @@ def main() -> None:
                     ),
                 ]
                 for name, v in seen
+            ],
+        )
+    touched = [(name, r["end_hold_touch"]) for name, r in results.items() if "end_hold_touch" in r]
+    if touched:
+        print(
+            "\ndoes the final GelSight frame show which candidates still hold the object (AUC of its touch)?"
+        )
+        print_markdown_table(
+            ["candidate sets", "candidates at split steps", "still held", "real frames", "imagined frames"],
+            [
+                [
+                    name,
+                    str(v["candidates"]),
+                    f"{100 * v['held_share']:.0f} %",
+                    *(
+                        f"{v[f'{source}_touch_auc']:.3f}" if f"{source}_touch_auc" in v else "-"
+                        for source in FINAL_FRAMES
+                    ),
+                ]
+                for name, v in touched
             ],
         )
     paired = [(name, r[paired_key]) for name, r in results.items() if paired_key in r]

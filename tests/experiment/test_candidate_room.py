@@ -173,6 +173,29 @@ def test_pipette_counts_the_stage_steps_that_start_with_the_bulb_held(tmp_path):
     second = np.tile([[0.0, 1.0]], (len(progress), 1))
     v = bench.group_room([d], tolerance=0.005, verifier=lambda path, z: {"imagined": second})["verifier_hold"]
     assert v == {"split_steps": 1, "keepers_share": 0.5, "imagined_pick_keeps": 0.0}
+    # the final GelSight frames: the real one shows which candidate still holds at the end of the
+    # lookahead (at the step whose candidates split on it); an imagination that never lets go does not
+    end_state = np.zeros((len(progress), 2, 8), np.float32)
+    end_state[..., 7] = bulb
+    end_gel = np.zeros((len(progress), 2, 3, 4, 4), np.uint8)
+    end_gel[1:3, 0] = 40  # candidate 0 holds at the end of steps 1 and 2, candidate 1 only of step 1
+    end_gel[1, 1] = 40
+    with np.load(d / "seed_5.npz") as z:
+        arrays = dict(z)
+    np.savez(
+        d / "seed_5.npz",
+        **arrays,
+        **{
+            bench.END_STATE: end_state,
+            bench.END_GEL: end_gel,
+            "frames.observation.images.gelsight": end_gel,
+            "imagined.observation.images.gelsight": np.full_like(end_gel, 40),
+        },
+    )
+    t = bench.group_room([d], tolerance=0.005)["end_hold_touch"]
+    assert t == {"candidates": 2, "held_share": 0.5, "real_touch_auc": 1.0, "imagined_touch_auc": 0.5}
+    assert bench.separation_auc([0.1, 0.9, 0.5], [False, True, False]) == 1.0
+    assert np.isnan(bench.separation_auc([0.1, 0.2], [True, True]))
     with pytest.raises(ValueError, match="held_after"):
         bench.episode_room(progress, hold, 0.005, held=held, held_after=np.ones((5, 3), bool))
     wipe = bench.group_room([_record(tmp_path / "w", {5: (progress, False, True)})], tolerance=0.005)
