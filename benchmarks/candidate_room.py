@@ -26,7 +26,9 @@ candidates imagined again as that policy imagines them (``--imagined_cache``: it
 whose held-out sets are the draw of ``--latent_seed`` 1). And whether the world model imagines the drop:
 at the steps that start held and whose candidates split on holding at the end of the lookahead, how well
 the touch of each candidate's final GelSight frame (its difference from the untouched one) separates those
-that hold from those that dropped it (AUC), the real frame's and the imagined one's.
+that hold from those that dropped it (AUC): the real frame's, the recorded imagined one's and, with
+``--world_model``, that world model's from the candidate's executed actions; beside them the lowest
+gripper command among those actions, which is what lets the object go.
 
     python benchmarks/candidate_room.py --candidates <dir>,<dir> <dir> --names n10 n20 \\
         --out benchmarks/results/diagnostics/candidate_room_wipe.json
@@ -42,6 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from lerobot_vital.envs import scene
+from lerobot_vital.envs.configuration_vital_sim import ACTION_NAMES
 from lerobot_vital.experiment.diagnostics import goal_hold_progress, print_markdown_table, write_json
 from lerobot_vital.experiment.report import PAIRED_KEYS, paired_differences, read_jsonl
 from lerobot_vital.verifiers.candidates import candidate_files
@@ -70,6 +73,13 @@ GEL_TOUCHED = 0.5
 #: each candidate's state and GelSight frame after the executed chunk (n_action_steps), (steps, N, ...)
 MID_STATE, MID_GEL = "mid.observation.state", "mid.observation.images.gelsight"
 END_GEL, GEL_CAMERA = "end.observation.images.gelsight", "observation.images.gelsight"
+#: the gripper command among the env's actions (-1 open, +1 closed)
+GRIP = ACTION_NAMES.index("gripper")
+#: what tells the candidates that still hold the object at the end of the lookahead from those that dropped
+#: it (:func:`end_hold_touch`): the touch of the real and the recorded imagined final GelSight frame, the
+#: touch of one imagined again from the executed actions (``--world_model``), the lowest gripper command
+#: among those actions
+HOLD_SIGNALS = ("real", "imagined", "executed", "grip_command")
 #: the candidates' real and the world model's imagined final frames of a camera (steps, N, 3, H, W)
 FINAL_FRAMES = {"real": "frames.{}", "imagined": "imagined.{}"}
 #: the pipette's episode outcomes kept beside the paired ones: liquid put in the yellow or blue cup, spilled
@@ -103,6 +113,18 @@ def gel_touch(gel: np.ndarray, reference: np.ndarray) -> np.ndarray:
     """(..., 3, H, W) GelSight frames -> (...) their mean absolute difference from ``reference`` (3, H, W),
     an untouched frame, in image levels."""
     return np.abs(np.asarray(gel, dtype=float) - np.asarray(reference, dtype=float)).mean(axis=(-3, -2, -1))
+
+
+def reimagined_gel(path: Path, world_model) -> np.ndarray:
+    """(steps, N, 3, H, W) uint8: each candidate's final GelSight frame as ``world_model`` imagines it from the
+    stored observation and the candidate's executed actions (the world model alone, no policy)."""
+    import torch
+
+    from lerobot_vital.experiment.diagnostics import reimagine
+    from lerobot_vital.verifiers.candidates import CandidateSets
+
+    with torch.no_grad():
+        return reimagine(CandidateSets.load(path), world_model, [GEL_CAMERA])[GEL_CAMERA]
 
 
 def separation_auc(score: np.ndarray, positive: np.ndarray) -> float:
@@ -239,11 +261,17 @@ def episode_room(
 
 
 def directory_episodes(
-    directory: Path, tolerance: float, stage_margin: float | None = None, verifier: SetScorer | None = None
+    directory: Path,
+    tolerance: float,
+    stage_margin: float | None = None,
+    verifier: SetScorer | None = None,
+    world_model=None,
 ) -> tuple[str, int, list[dict]]:
     """(task, N, per-episode room) of one ``lerobot-vital-record-candidates`` output directory; the stage
     starts ``stage_margin`` above the task's hold progress (None: the task's default in :data:`STAGES`);
-    ``verifier`` adds :func:`verifier_hold_picks` of its scores where the hold is measured."""
+    ``verifier`` adds :func:`verifier_hold_picks` of its scores where the hold is measured; ``world_model``
+    adds its imagination of the final GelSight frame from each candidate's executed actions to
+    :func:`end_hold_touch` (source ``executed``)."""
     outcomes_file = directory / "episodes.jsonl"
     if not outcomes_file.is_file():
         raise FileNotFoundError(
@@ -276,6 +304,10 @@ def directory_episodes(
                     for source, key in FINAL_FRAMES.items()
                     if key.format(GEL_CAMERA) in z
                 }
+                if world_model is not None:
+                    touches["executed"] = gel_touch(reimagined_gel(path, world_model), gel[0])
+                if "actions" in z:  # the gripper opening most over the lookahead: what lets the object go
+                    touches["grip_command"] = z["actions"][..., GRIP].min(axis=-1)
                 room["end_hold_touch"] = end_hold_touch(held, held_end, touches)
             if verifier is not None and held_after is not None:
                 room["verifier_hold_picks"] = verifier_hold_picks(held, held_after, verifier(path, z))
@@ -348,15 +380,15 @@ def held_summary(episodes: list[dict]) -> dict:
         summary["mean_kept_share_at_losses"] = float(np.mean(shares)) if shares else float("nan")
     if all("end_hold_touch" in e for e in episodes):
         pooled = {
-            k: [x for e in episodes for x in e["end_hold_touch"].get(k, [])] for k in ("held", *FINAL_FRAMES)
+            k: [x for e in episodes for x in e["end_hold_touch"].get(k, [])] for k in ("held", *HOLD_SIGNALS)
         }
         summary["end_hold_touch"] = {
             "candidates": len(pooled["held"]),
             "held_share": float(np.mean(pooled["held"])) if pooled["held"] else float("nan"),
             **{
-                f"{source}_touch_auc": separation_auc(pooled[source], pooled["held"])
-                for source in FINAL_FRAMES
-                if len(pooled[source]) == len(pooled["held"])
+                f"{source}_auc": separation_auc(pooled[source], pooled["held"])
+                for source in HOLD_SIGNALS
+                if pooled[source] and len(pooled[source]) == len(pooled["held"])
             },
         }
     if all("verifier_hold_picks" in e for e in episodes):
@@ -380,11 +412,12 @@ def group_room(
     tolerance: float,
     stage_margin: float | None = None,
     verifier: SetScorer | None = None,
+    world_model=None,
 ) -> dict:
     """One table row: the episodes of several directories (e.g. two seed ranges recorded side by side)."""
     tasks, sizes, episodes = set(), set(), []
     for directory in directories:
-        task, n, eps = directory_episodes(directory, tolerance, stage_margin, verifier)
+        task, n, eps = directory_episodes(directory, tolerance, stage_margin, verifier, world_model)
         tasks.add(task)
         sizes.add(n)
         episodes += eps
@@ -491,8 +524,18 @@ def main() -> None:
         help="where the latent head's imagined latents are kept (its trainer's imagined/ directory)",
     )
     parser.add_argument("--latent_seed", type=int, default=1, help="the imagination's draw seed")
+    parser.add_argument(
+        "--world_model",
+        default=None,
+        help="a world model (pretrained_model directory): does its imagination from the executed actions show the drop?",
+    )
     parser.add_argument("--out", default=None, help="JSON output")
     args = parser.parse_args()
+    world_model = None
+    if args.world_model is not None:
+        from lerobot_vital.world_model.model import load_world_model
+
+        world_model = load_world_model(args.world_model)
     if args.verifier is not None and args.latent_verifier is not None:
         raise ValueError("--verifier and --latent_verifier: give one of them")
     verifier = None
@@ -509,7 +552,9 @@ def main() -> None:
         raise ValueError(f"--names: {len(names)} names for {len(args.candidates)} --candidates directories")
     rows, results = [], {}
     for name, group in zip(names, args.candidates, strict=True):
-        r = group_room([Path(d) for d in group.split(",") if d], args.tolerance, args.stage_margin, verifier)
+        r = group_room(
+            [Path(d) for d in group.split(",") if d], args.tolerance, args.stage_margin, verifier, world_model
+        )
         results[name] = r
         rows.append(
             [
@@ -588,19 +633,25 @@ def main() -> None:
         )
     touched = [(name, r["end_hold_touch"]) for name, r in results.items() if "end_hold_touch" in r]
     if touched:
-        print(
-            "\ndoes the final GelSight frame show which candidates still hold the object (AUC of its touch)?"
-        )
+        print("\nwhat tells the candidates that still hold the object at the end of the lookahead (AUC)?")
         print_markdown_table(
-            ["candidate sets", "candidates at split steps", "still held", "real frames", "imagined frames"],
+            [
+                "candidate sets",
+                "candidates at split steps",
+                "still held",
+                "real final GelSight touch",
+                "imagined (recorded)",
+                f"imagined from the executed actions ({args.world_model})",
+                "lowest gripper command",
+            ],
             [
                 [
                     name,
                     str(v["candidates"]),
                     f"{100 * v['held_share']:.0f} %",
                     *(
-                        f"{v[f'{source}_touch_auc']:.3f}" if f"{source}_touch_auc" in v else "-"
-                        for source in FINAL_FRAMES
+                        f"{v[f'{source}_auc']:.3f}" if f"{source}_auc" in v else "-"
+                        for source in HOLD_SIGNALS
                     ),
                 ]
                 for name, v in touched
@@ -624,6 +675,7 @@ def main() -> None:
                 "tolerance": args.tolerance,
                 "stage_margin": args.stage_margin,
                 **({"verifier": args.verifier} if args.verifier else {}),
+                **({"world_model": args.world_model} if args.world_model else {}),
                 **(
                     {"latent_verifier": args.latent_verifier, "policy_path": args.policy_path}
                     if args.latent_verifier

@@ -193,7 +193,15 @@ def test_pipette_counts_the_stage_steps_that_start_with_the_bulb_held(tmp_path):
         },
     )
     t = bench.group_room([d], tolerance=0.005)["end_hold_touch"]
-    assert t == {"candidates": 2, "held_share": 0.5, "real_touch_auc": 1.0, "imagined_touch_auc": 0.5}
+    assert t == {"candidates": 2, "held_share": 0.5, "real_auc": 1.0, "imagined_auc": 0.5}
+    # the executed actions: the candidate that drops the bulb opened the gripper on the way
+    actions = np.zeros((len(progress), 2, 16, 7), np.float32)
+    actions[..., bench.GRIP] = 0.5
+    actions[2, 1, 5, bench.GRIP] = 0.4
+    with np.load(d / "seed_5.npz") as z:
+        arrays = dict(z)
+    np.savez(d / "seed_5.npz", **{**arrays, "actions": actions})
+    assert bench.group_room([d], tolerance=0.005)["end_hold_touch"]["grip_command_auc"] == 1.0
     assert bench.separation_auc([0.1, 0.9, 0.5], [False, True, False]) == 1.0
     assert np.isnan(bench.separation_auc([0.1, 0.2], [True, True]))
     with pytest.raises(ValueError, match="held_after"):
