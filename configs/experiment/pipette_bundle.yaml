@@ -7,6 +7,12 @@
 # Base policy and models on the two cores at once (the second process needs no base policy):
 #   lerobot-vital-experiment --config_path=configs/experiment/pipette_bundle.yaml --stages='[demos,base]'
 #   lerobot-vital-experiment --config_path=configs/experiment/pipette_bundle.yaml --stages='[demos,world_model,ablations,verifiers,eval_models]'
+# The latent head on a world model that has seen the dropper dropped (docs/pipette.md, last section), on a
+# bundle of the visuo-tactile base (its bundle_dir holding pipette/ with base_policy/ that base):
+#   lerobot-vital-experiment --config_path=configs/experiment/pipette_bundle.yaml --use_bundle=true \
+#     --bundle_dir=<dir> --stages='[candidates,latent_verifier,bundle_latent]' --candidate_val_episodes=8 \
+#     --candidate_episodes=20 --branch_world_model_steps=600 \
+#     --branch_world_model_args='[--num_val_episodes=10,--dynamics.branch_fraction=0.5]'
 root: outputs/vital_sim_pipette
 tasks: [pipette]
 stages: [demos, base, world_model, ablations, verifiers, eval_models, eval, report, bundle]

@@ -140,6 +140,13 @@ class ExperimentConfig:
             (``<task>/latent_verifier_<r>``); the last head is the one ``bundle_latent`` ships and
             ``eval_verifier=latent`` evaluates.
         latent_rounds: rounds of the latent head when ``steered_candidate_episodes`` is above 0.
+        branch_world_model_steps / branch_world_model_args: with steps above 0, ``latent_verifier`` first
+            trains the world model's dynamics on for that many steps on the training candidate sets' real
+            branches beside its own data (``--init_from`` the ``world_model`` stage's model, or the
+            bundle's: encoders and decoders kept; ``--branches``; extra ``lerobot-vital-train-world-model``
+            arguments; ``<task>/world_model_branches``) and makes it the bundle's world model, which the
+            latent heads are then trained on (a world model that has seen the candidates' own failures,
+            such as the pipette's dropper let go, which demonstrations never show).
         eval_verifier: the visual verifier the steered methods are evaluated with: ``progress`` (the
             ``verifiers`` stage's, or the bundle's) or ``latent`` (the ``latent_verifier`` stage's).
         tactile_rollouts / tactile_steered_rollouts: with either above 0, ``tactile_head`` records that
@@ -200,6 +207,8 @@ class ExperimentConfig:
     latent_verifier_args: list[str] = field(default_factory=list)
     steered_candidate_episodes: int = 0
     latent_rounds: int = 2
+    branch_world_model_steps: int = 0
+    branch_world_model_args: list[str] = field(default_factory=list)
     eval_verifier: str = "progress"
     tactile_rollouts: int = 0
     tactile_steered_rollouts: int = 0
@@ -578,9 +587,46 @@ class TaskRun:
             "train", cfg.candidate_seed + cfg.candidate_val_episodes, cfg.candidate_episodes
         )
 
+    def branch_world_model(self) -> Path | None:
+        """The world model trained on the candidates' branches; None unless the config asks for one."""
+        if self.cfg.branch_world_model_steps <= 0:
+            return None
+        return self.dir / "world_model_branches" / "pretrained_model"
+
+    def train_branch_world_model(self, candidates: list[Path]) -> None:
+        from lerobot_vital.experiment.bundle import replace_part
+
+        out = self.branch_world_model()
+        if not (out / "config.json").is_file():
+            # the world model the bundle stage shipped (kept in the root), not a bundle part replaced before
+            source = self.world_model() if (self.world_model() / "config.json").is_file() else None
+            source = source or self.bundle() / "world_model"
+            self.run(
+                [
+                    _bin("lerobot-vital-train-world-model"),
+                    f"--config_path={self.cfg.world_model_config}",
+                    f"--dataset_root={self.wm_data}",
+                    f"--repo_id={self.wm_repo}",
+                    f"--init_from={source}",
+                    f"--branches=[{','.join(str(c) for c in candidates)}]",
+                    f"--dynamics.steps={self.cfg.branch_world_model_steps}",
+                    f"--output_dir={out.parent}",
+                    f"--cache.cache_dir={self.cache_dir('joint')}",
+                    f"--push_to_hub={str(self.cfg.push_to_hub).lower()}",
+                    *([f"--hub_repo_id={self.repo('world-model-branches')}"] if self.cfg.push_to_hub else []),
+                    *self.cfg.branch_world_model_args,
+                ],
+                f"{out.parent.name}.log",
+            )
+        require_part(out, "branch_world_model_steps", "world model on the branches", "latent_verifier")
+        if replace_part(self.bundle(), "world_model", out):
+            logger.info("[%s] %s now imagines with %s", self.task, self.bundle(), out)
+
     def stage_latent_verifier(self) -> None:
         cfg = self.cfg
         sets = [self.candidate_dir("train")]
+        if self.branch_world_model() is not None:
+            self.train_branch_world_model(list(sets))
         self.train_latent_verifier(1, list(sets))
         seed = cfg.candidate_seed + cfg.candidate_val_episodes + cfg.candidate_episodes
         for round in range(2, self.latent_rounds() + 1):

@@ -464,6 +464,45 @@ def test_candidate_and_latent_verifier_stages_and_evaluating_with_the_latent_ver
         ExperimentConfig(eval_verifier="clip")
 
 
+def test_latent_verifier_stage_first_trains_the_world_model_on_the_branches_and_ships_it(
+    tmp_path, monkeypatch
+):
+    """With branch_world_model_steps the dynamics trains on the training sets' branches (from the bundle's
+    world model when the root trained none), the model replaces the bundle's, and the head comes after."""
+    tr = _latent_run(tmp_path, branch_world_model_steps=50, branch_world_model_args=["--num_val_episodes=1"])
+    bundle, wm = tr.bundle(), tr.branch_world_model()
+    (bundle / "world_model").mkdir(parents=True)
+    (bundle / "config.json").write_text("{}")
+    (bundle / "world_model" / "config.json").write_text('{"from": "demonstrations"}')
+    calls = []
+
+    def run(cmd, log):
+        calls.append((cmd, log))
+        if cmd[0].endswith("lerobot-vital-train-world-model"):
+            wm.mkdir(parents=True, exist_ok=True)
+            (wm / "config.json").write_text('{"from": "branches"}')
+
+    monkeypatch.setattr(tr, "run", run)
+    tr.stage_latent_verifier()
+    (train_wm, log), (latent, _) = calls
+    assert log == "world_model_branches.log" and wm.parent.name == "world_model_branches"
+    assert f"--init_from={bundle / 'world_model'}" in train_wm
+    assert f"--branches=[{tr.candidate_dir('train')}]" in train_wm
+    assert "--dynamics.steps=50" in train_wm and train_wm[-1] == "--num_val_episodes=1"
+    assert (bundle / "world_model" / "config.json").read_text() == '{"from": "branches"}'
+    assert latent[0].endswith("lerobot-vital-train-latent-verifier") and f"--policy_path={bundle}" in latent
+    tr.stage_latent_verifier()  # the world model is trained and shipped: only the head is asked for again
+    assert [c[0][0].rsplit("/", 1)[-1] for c in calls[2:]] == ["lerobot-vital-train-latent-verifier"]
+    # a root that trained its own world model starts from that one, not from a bundle part replaced before
+    (tr.world_model() / "config.json").parent.mkdir(parents=True)
+    (tr.world_model() / "config.json").write_text("{}")
+    (wm / "config.json").unlink()
+    calls.clear()
+    tr.stage_latent_verifier()
+    assert f"--init_from={tr.world_model()}" in calls[0][0]
+    assert _latent_run(tmp_path / "plain").branch_world_model() is None
+
+
 def test_latent_verifier_second_round_on_the_states_vital_reaches_with_the_first_head(tmp_path, monkeypatch):
     tr = _latent_run(tmp_path, steered_candidate_episodes=4)
     calls = []
