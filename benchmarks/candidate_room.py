@@ -484,6 +484,31 @@ def load_latent_scorer(verifier_path: str, policy_path: str, cache: str | None, 
     return scores
 
 
+def print_source_table(
+    results: dict,
+    key: str,
+    title: str,
+    columns: list[str],
+    counts: tuple[str, str],
+    values: list[str],
+    fmt: Callable[[float], str],
+) -> None:
+    """A table of the rows that report ``key``: their count and share (``counts``), then each of ``values``
+    formatted by ``fmt`` ("-" where a row does not report it)."""
+    seen = [(name, r[key]) for name, r in results.items() if key in r]
+    if not seen:
+        return
+    count, share = counts
+    print(f"\n{title}")
+    print_markdown_table(
+        ["candidate sets", *columns],
+        [
+            [name, str(v[count]), f"{100 * v[share]:.0f} %", *(fmt(v[k]) if k in v else "-" for k in values)]
+            for name, v in seen
+        ],
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -606,57 +631,32 @@ def main() -> None:
         ],
         rows,
     )
-    seen = [(name, r["verifier_hold"]) for name, r in results.items() if "verifier_hold" in r]
-    if seen:
-        which = args.verifier or args.latent_verifier
-        print(f"\ndoes {which}'s best candidate keep the hold (steps whose candidates split on it)?")
-        print_markdown_table(
-            [
-                "candidate sets",
-                "split steps",
-                "keepers' share (a random pick)",
-                "real frames",
-                "imagined frames",
-            ],
-            [
-                [
-                    name,
-                    str(v["split_steps"]),
-                    f"{100 * v['keepers_share']:.0f} %",
-                    *(
-                        f"{100 * v[f'{source}_pick_keeps']:.0f} %" if f"{source}_pick_keeps" in v else "-"
-                        for source in FINAL_FRAMES
-                    ),
-                ]
-                for name, v in seen
-            ],
-        )
-    touched = [(name, r["end_hold_touch"]) for name, r in results.items() if "end_hold_touch" in r]
-    if touched:
-        print("\nwhat tells the candidates that still hold the object at the end of the lookahead (AUC)?")
-        print_markdown_table(
-            [
-                "candidate sets",
-                "candidates at split steps",
-                "still held",
-                "real final GelSight touch",
-                "imagined (recorded)",
-                f"imagined from the executed actions ({args.world_model})",
-                "lowest gripper command",
-            ],
-            [
-                [
-                    name,
-                    str(v["candidates"]),
-                    f"{100 * v['held_share']:.0f} %",
-                    *(
-                        f"{v[f'{source}_auc']:.3f}" if f"{source}_auc" in v else "-"
-                        for source in HOLD_SIGNALS
-                    ),
-                ]
-                for name, v in touched
-            ],
-        )
+    which = args.verifier or args.latent_verifier
+    print_source_table(
+        results,
+        "verifier_hold",
+        f"does {which}'s best candidate keep the hold (steps whose candidates split on it)?",
+        ["split steps", "keepers' share (a random pick)", "real frames", "imagined frames"],
+        ("split_steps", "keepers_share"),
+        [f"{source}_pick_keeps" for source in FINAL_FRAMES],
+        lambda x: f"{100 * x:.0f} %",
+    )
+    print_source_table(
+        results,
+        "end_hold_touch",
+        "what tells the candidates that still hold the object at the end of the lookahead (AUC)?",
+        [
+            "candidates at split steps",
+            "still held",
+            "real final GelSight touch",
+            "imagined (recorded)",
+            f"imagined from the executed actions ({args.world_model})",
+            "lowest gripper command",
+        ],
+        ("candidates", "held_share"),
+        [f"{source}_auc" for source in HOLD_SIGNALS],
+        lambda x: f"{x:.3f}",
+    )
     paired = [(name, r[paired_key]) for name, r in results.items() if paired_key in r]
     if paired:
         keys = [k for k in PAIRED_KEYS if k in paired[0][1]]
