@@ -599,8 +599,8 @@ class TaskRun:
         out = self.branch_world_model()
         if not (out / "config.json").is_file():
             # the world model the bundle stage shipped (kept in the root), not a bundle part replaced before
-            source = self.world_model() if (self.world_model() / "config.json").is_file() else None
-            source = source or self.bundle() / "world_model"
+            own = self.world_model()
+            source = own if (own / "config.json").is_file() else self.bundle() / "world_model"
             self.run(
                 [
                     _bin("lerobot-vital-train-world-model"),

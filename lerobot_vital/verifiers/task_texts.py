@@ -68,9 +68,11 @@ def visual_stages(instruction: str, plans: dict[str, dict[str, Any]] | None = No
     return out
 
 
-def stage_progress(progress: float, num_stages: int, stage: int) -> float:
-    """Progress of visual stage ``stage`` when the episode's progress in [0, 1] spans all stages evenly."""
-    return min(max(progress * num_stages - stage, 0.0), 1.0)
+def stage_progress(progress, num_stages: int, stage: int):
+    """Progress of visual stage ``stage`` when the episode's progress in [0, 1] spans all stages evenly: a
+    float for a number, an array for an array."""
+    out = np.clip(np.asarray(progress, np.float64) * num_stages - stage, 0.0, 1.0)
+    return float(out) if out.ndim == 0 else out
 
 
 def text_stage(text: str, plans: dict[str, dict[str, Any]] | None = None) -> tuple[int, int]:
@@ -96,7 +98,7 @@ def stage_targets(
     out = np.empty_like(progress)
     for i, text in enumerate(texts):
         stage, num = text_stage(text, plans)
-        out[i] = np.clip(progress[i] * num - stage, 0.0, 1.0)
+        out[i] = stage_progress(progress[i], num, stage)
     return out.astype(np.float32)
 
 
