@@ -136,13 +136,20 @@ def separation_auc(score: np.ndarray, positive: np.ndarray) -> float:
     return float((pos[:, None] > neg[None]).mean() + 0.5 * (pos[:, None] == neg[None]).mean())
 
 
+def split_steps(held: np.ndarray, outcome: np.ndarray) -> np.ndarray:
+    """The steps that start held (``held`` (steps,)) whose candidates split on still holding (``outcome``
+    (steps, N) bool): some keep the object, some lose it."""
+    outcome = np.asarray(outcome, dtype=bool)
+    return np.flatnonzero(np.asarray(held, dtype=bool) & outcome.any(axis=1) & ~outcome.all(axis=1))
+
+
 def end_hold_touch(held: np.ndarray, held_end: np.ndarray, touches: dict[str, np.ndarray]) -> dict[str, list]:
     """The candidates of the steps that start held (``held`` (steps,)) and split on holding at the end of
     the lookahead (``held_end`` (steps, N)): ``held`` whether each still holds, and per source of final
     GelSight frames (``touches``: (steps, N) their :func:`gel_touch`) how touched its frame is. Whether the
     imagined gel tells the candidates that keep the object from those that drop it is whether the world
     model imagines the drop at all."""
-    rows = [i for i in np.flatnonzero(held) if held_end[i].any() and not held_end[i].all()]
+    rows = split_steps(held, held_end)
     out = {"held": [bool(x) for i in rows for x in held_end[i]]}
     for source, t in touches.items():
         out[source] = [float(x) for i in rows for x in t[i]]
@@ -156,10 +163,8 @@ def verifier_hold_picks(
     (``held_after`` (steps, N)): the keepers' share and, per source of a verifier's ``scores`` ((steps, N)
     each: of the real final frames, of the imagined ones), whether its best-scored candidate keeps it."""
     picks = []
-    for i in np.flatnonzero(held):
+    for i in split_steps(held, held_after):
         keep = np.asarray(held_after[i], dtype=bool)
-        if keep.all() or not keep.any():
-            continue
         row = {"keepers_share": float(keep.mean())}
         for source, sc in scores.items():
             row[f"{source}_pick_keeps"] = bool(keep[int(np.argmax(sc[i]))])
