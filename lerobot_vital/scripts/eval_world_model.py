@@ -3,7 +3,10 @@
     lerobot-vital-eval-world-model --model_path outputs/wm_sim/pretrained_model \
         --dataset_root data/vital_sim --output_dir outputs/wm_sim/eval
 
-Writes ``metrics.json``, prints a table (model vs. copy-last-frame) and saves ``rollout.png``.
+Writes ``metrics.json``, prints a table (model vs. copy-last-frame) and saves ``rollout.png``. With
+``--branches`` (candidate sets recorded with their branches, ``lerobot-vital-record-candidates``) it also
+reports how much of what differs between one steering step's candidates the model imagines
+(:func:`~lerobot_vital.world_model.evaluation.sibling_r2`), in ``metrics.json`` under ``siblings``.
 """
 
 import json
@@ -26,6 +29,7 @@ from lerobot_vital.world_model.evaluation import (
     latent_rollout_errors,
     paired_differences,
     rollout_figure,
+    sibling_r2,
     sliding_window_image_metrics,
 )
 from lerobot_vital.world_model.model import load_world_model
@@ -60,6 +64,26 @@ class EvalWorldModelConfig:
     #: output_dir of another model's evaluation on the same episodes and windows (for example the
     #: tactile-only ablation): writes comparison.json, this model minus that one per window, mean ± s.e.
     compare_to: str | None = None
+    #: candidate sets recorded with their branches (files or directories): also report ``sibling_r2``,
+    #: the share of the between-candidate differences of each key the model predicts from the actions.
+    branches: list[str] = field(default_factory=list)
+
+
+def format_sibling_table(siblings: dict, keys: list[str]) -> str:
+    """Per key and block: the real between-candidate spread, the predicted one and the R2."""
+    blocks = sorted({int(k.split("/")[1]) for k in siblings if k.startswith("sibling_r2/")})
+    lines = [
+        f"between-candidate differences, {int(siblings['num_candidates'])} candidates of "
+        f"{int(siblings['num_steps'])} steps (R2 1 = all imagined, 0 = every candidate imagined alike)",
+        f"{'key':40s} {'block':>5s} {'real rms':>9s} {'pred rms':>9s} {'R2':>7s}",
+    ]
+    for key in keys:
+        for h in blocks:
+            lines.append(
+                f"{key:40s} {h:5d} {siblings[f'sibling_rms/{h}/{key}']:9.4f} "
+                f"{siblings[f'pred_rms/{h}/{key}']:9.4f} {siblings[f'sibling_r2/{h}/{key}']:7.3f}"
+            )
+    return "\n".join(lines)
 
 
 def format_table(results: dict) -> str:
@@ -81,6 +105,15 @@ def format_table(results: dict) -> str:
 @draccus.wrap()
 def evaluate(cfg: EvalWorldModelConfig) -> dict:
     torch.manual_seed(cfg.seed)
+    sets = None
+    if cfg.branches:  # read and checked first: before the long evaluation
+        from lerobot_vital.verifiers.candidates import CandidateSets
+
+        sets = CandidateSets.load(cfg.branches)
+        if sets.branches is None:
+            raise ValueError(
+                f"branches={cfg.branches}: these candidate sets were recorded without their branches"
+            )
     model = load_world_model(cfg.model_path)
     mc = model.config
     dataset = open_dataset(cfg.dataset_root, cfg.repo_id)
@@ -111,6 +144,8 @@ def evaluate(cfg: EvalWorldModelConfig) -> dict:
         model, latents, frames, episodes, cfg.rollout_chunks, cfg.max_windows
     )
     results["episodes"] = episodes
+    if sets is not None:
+        results["siblings"] = {"branches": list(cfg.branches), **sibling_r2(model, sets.branches)}
     out = Path(cfg.output_dir)
     out.mkdir(parents=True, exist_ok=True)
     (out / "metrics.json").write_text(json.dumps(results, indent=2))
@@ -123,6 +158,8 @@ def evaluate(cfg: EvalWorldModelConfig) -> dict:
             f"latent MSE after {h} chunk(s): model {lr[f'latent_mse/{h}']:.4f}  copy-last "
             f"{lr[f'copy_mse/{h}']:.4f}  improvement {100 * lr[f'improvement/{h}']:.1f}%"
         )
+    if cfg.branches:
+        print(format_sibling_table(results["siblings"], [*model.image_keys, "state"]))
     if cfg.compare_to:
         other = Path(cfg.compare_to) / "windows.json"
         if not other.is_file():

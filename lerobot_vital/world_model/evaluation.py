@@ -12,7 +12,7 @@ from lerobot_vital.world_model import metrics as M
 from lerobot_vital.world_model.cache import FrameCache
 from lerobot_vital.world_model.losses import OptionalLPIPS
 from lerobot_vital.world_model.model import VitalWorldModel
-from lerobot_vital.world_model.trainer import gather_windows, window_starts
+from lerobot_vital.world_model.trainer import branch_windows, gather_windows, window_starts
 
 
 def _subsample(starts: Tensor, max_windows: int, seed: int) -> Tensor:
@@ -69,6 +69,69 @@ def latent_rollout_errors(
         out[f"latent_mse/{h}"], out[f"copy_mse/{h}"] = lat, cp
         out[f"improvement/{h}"] = 1.0 - lat / max(cp, 1e-12)
     out["num_windows"] = float(len(starts))
+    model.train(was)
+    return out
+
+
+def within_group(x: Tensor, group: Tensor) -> Tensor:
+    """(M, ...) rows minus the mean of their group (``group`` (M,) ids): what differs between siblings."""
+    _, inv = torch.unique(group, return_inverse=True)
+    flat = x.reshape(len(x), -1).double()
+    sums = torch.zeros(int(inv.max()) + 1, flat.shape[1], dtype=flat.dtype).index_add_(0, inv, flat)
+    mean = sums / torch.bincount(inv).unsqueeze(1)
+    return (flat - mean[inv]).view_as(x)
+
+
+@torch.no_grad()
+def sibling_r2(model: VitalWorldModel, branches, batch_size: int = 64) -> dict[str, float]:
+    """How much of what differs between the candidates of one steering step the world model predicts.
+
+    ``branches`` (:class:`~lerobot_vital.verifiers.candidates.Branches`): every candidate's real
+    observation after each block of its executed actions, from one stored start per step. Each complete
+    candidate is rolled out from its step's start with its own actions; per block ``h`` and key (every
+    image key's tokens, then the normalised state) the prediction and the encoded real observation are
+    centred on their step's mean over its candidates, and ``sibling_r2/<h>/<key>`` = 1 - SSE / SS of the
+    centred real ones. Steering compares candidates of one state, so this (not the plain latent MSE, which
+    the part all siblings share dominates) is what the verifiers can read: 0 means the world model imagines
+    every candidate alike. Also ``sibling_rms/<h>/<key>`` of the real and ``pred_rms`` of the predicted
+    differences, and ``num_candidates`` / ``num_steps``; steps with one complete candidate are left out.
+    """
+    rows = np.argwhere(branches.complete)
+    group = torch.from_numpy(rows[:, 0])
+    _, counts = torch.unique(group, return_counts=True)
+    if int((counts > 1).sum()) == 0:
+        raise ValueError("no steering step has two complete candidate branches to compare")
+    was = model.training
+    model.eval()
+    tokens, actions, states = branch_windows(model, branches, batch_size)
+    keep = (counts > 1)[torch.unique(group, return_inverse=True)[1]]
+    tokens, actions, states, group = [t[keep] for t in tokens], actions[keep], states[keep], group[keep]
+    out: dict[str, float] = {}
+    preds: list[list[Tensor]] = [[] for _ in range(actions.shape[1])]
+    pred_states: list[list[Tensor]] = [[] for _ in range(actions.shape[1])]
+    for lo in range(0, len(group), batch_size):
+        cur = [t[lo : lo + batch_size, 0].float() for t in tokens]
+        st = states[lo : lo + batch_size, 0]
+        for h in range(actions.shape[1]):
+            a = actions[lo : lo + batch_size, h : h + 1]
+            cur, st = model.dynamics([c.unsqueeze(1) for c in cur], a, st.unsqueeze(1))
+            preds[h].append(torch.cat([c.flatten(1) for c in cur], dim=1))
+            pred_states[h].append(st)
+    sizes = [t.shape[2] * t.shape[3] for t in tokens]
+    for h in range(actions.shape[1]):
+        pred = torch.cat(preds[h]).split(sizes, dim=1)
+        pairs = [
+            *zip(model.image_keys, pred, (t[:, h + 1].float().flatten(1) for t in tokens), strict=True),
+            ("state", torch.cat(pred_states[h]), states[:, h + 1]),
+        ]
+        for key, p, t in pairs:
+            cp, ct = within_group(p, group), within_group(t, group)
+            ss = float((ct**2).sum())
+            out[f"sibling_r2/{h + 1}/{key}"] = 1.0 - float(((cp - ct) ** 2).sum()) / max(ss, 1e-12)
+            out[f"sibling_rms/{h + 1}/{key}"] = float((ct**2).mean().sqrt())
+            out[f"pred_rms/{h + 1}/{key}"] = float((cp**2).mean().sqrt())
+    out["num_candidates"] = float(len(group))
+    out["num_steps"] = float(len(torch.unique(group)))
     model.train(was)
     return out
 

@@ -90,3 +90,19 @@ def make_dataset(root, num_episodes: int = 4, length: int = 24, size: int = 16, 
 @pytest.fixture(scope="session")
 def tiny_dataset(tmp_path_factory):
     return make_dataset(tmp_path_factory.mktemp("ds") / "tiny")
+
+
+def random_branches(model, actions: np.ndarray, complete: np.ndarray, seed: int = 0):
+    """Branches of ``actions`` (S, N, 2F, A) with random stored images and states at every point."""
+    from lerobot_vital.verifiers.candidates import Branches
+
+    rng = np.random.default_rng(seed)
+    s, n = complete.shape
+    size = model.config.image_size
+
+    def point(lead):
+        out = {k: rng.integers(0, 256, (*lead, 3, size, size), dtype=np.uint8) for k in model.image_keys}
+        out[model.state_key] = rng.normal(size=(*lead, model.config.state_dim)).astype(np.float32)
+        return out
+
+    return Branches(point((s,)), point((s, n)), point((s, n)), actions.astype(np.float32), complete)

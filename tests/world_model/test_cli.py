@@ -1,10 +1,12 @@
 import json
 import sys
 
+import numpy as np
 import pytest
-from conftest import make_dataset, tiny_config
+from conftest import make_dataset, random_branches, tiny_config
 
 from lerobot_vital.scripts import eval_world_model
+from lerobot_vital.verifiers.candidates import CandidateSets
 from lerobot_vital.world_model import load_world_model
 from lerobot_vital.world_model.pipeline import TrainWorldModelConfig, run_training
 from lerobot_vital.world_model.trainer import AutoencoderTrainConfig, DynamicsTrainConfig
@@ -54,6 +56,30 @@ def test_train_then_eval_commands(tiny_dataset, tmp_path, monkeypatch):
     epe = comparison["observation.images.gelsight/flow_epe"]
     assert epe["n"] == 4 and epe["mean"] == pytest.approx(0.0, abs=1e-9)
     assert metrics["model"]["observation.images.gelsight/flow_epe_se"] >= 0
+    # with candidate branches: how much of what differs between one step's candidates it imagines
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, (2, 2, 2 * model.block_size, model.config.action_dim))
+    branches = random_branches(model, actions, np.ones((2, 2), bool))
+    cam = model.camera_keys[0]
+    sets = CandidateSets(
+        {cam: branches.end[cam]},
+        np.zeros((2, 2), np.float32),
+        ["t"] * 2,
+        np.zeros(2, np.int64),
+        np.arange(2),
+        branches=branches,
+    )
+    path = sets.save(tmp_path / "branches" / "seed_0.npz")
+    argv = [a.replace(str(tmp_path / "eval2"), str(tmp_path / "eval3")) for a in argv]
+    monkeypatch.setattr(sys, "argv", [*argv, f"--branches=[{path.parent}]"])
+    eval_world_model.main()
+    siblings = json.loads((tmp_path / "eval3" / "metrics.json").read_text())["siblings"]
+    assert siblings["num_candidates"] == 4 and siblings["num_steps"] == 2
+    assert siblings["sibling_rms/2/state"] > 0 and siblings["sibling_r2/2/observation.images.gelsight"] <= 1
+    bare = CandidateSets(sets.frames, sets.progress, sets.texts, sets.seeds, sets.steps)
+    monkeypatch.setattr(sys, "argv", [*argv, f"--branches=[{bare.save(tmp_path / 'bare.npz')}]"])
+    with pytest.raises(SystemExit, match="without their branches"):
+        eval_world_model.main()
     # the finished run's output_dir refuses to resume on other data, and keeps its model
     cfg.dataset_root = str(make_dataset(tmp_path / "other", num_episodes=3).root)
     cfg.cache.cache_dir = str(tmp_path / "cache_other")

@@ -1,8 +1,9 @@
 import json
 
+import numpy as np
 import pytest
 import torch
-from conftest import TACTILE, make_dataset, tiny_config
+from conftest import TACTILE, make_dataset, random_branches, tiny_config
 
 from lerobot_vital.world_model import VitalWorldModel
 from lerobot_vital.world_model.cache import (
@@ -190,3 +191,51 @@ def test_encoder_fingerprint_ignores_threads_and_sees_every_weight():
         weight = next(p for p in model.rgb_encoder.parameters() if p.numel() > 1)
         weight.view(-1)[-1] += 1e-3  # the last value of one tensor
     assert encoder_fingerprint(model) != one
+
+
+def test_sibling_r2_reads_what_differs_between_one_step_s_candidates():
+    """A world model explains none of what differs between candidates that share their actions (it imagines
+    them alike), and all of it for the state when the recorded futures are its own rollouts; steps with one
+    complete candidate are left out."""
+    from lerobot_vital.verifiers.candidates import stored_observation
+    from lerobot_vital.world_model.evaluation import sibling_r2, within_group
+
+    torch.manual_seed(0)
+    model = VitalWorldModel(tiny_config()).eval()
+    f, a = model.block_size, model.config.action_dim
+    rng = np.random.default_rng(1)
+    complete = np.array([[True, True, True], [True, False, False], [True, True, False]])
+
+    x = torch.randn(6, 4)
+    centred = within_group(x, torch.tensor([0, 0, 0, 5, 5, 9]))
+    torch.testing.assert_close(centred[:3].sum(0), torch.zeros(4, dtype=centred.dtype))
+    torch.testing.assert_close(centred[5], torch.zeros(4, dtype=centred.dtype))
+
+    same = np.repeat(rng.uniform(-1, 1, (3, 1, 2 * f, a)), 3, axis=1)
+    out = sibling_r2(model, random_branches(model, same, complete))
+    assert out["num_candidates"] == 5 and out["num_steps"] == 2  # the second step has one: left out
+    for h in (1, 2):
+        for key in [*model.image_keys, "state"]:
+            assert out[f"sibling_rms/{h}/{key}"] > 0.05
+            assert out[f"pred_rms/{h}/{key}"] < 1e-5
+            assert abs(out[f"sibling_r2/{h}/{key}"]) < 1e-6
+
+    own = rng.uniform(-1, 1, (3, 3, 2 * f, a))
+    branches = random_branches(model, own, complete, seed=2)
+    keys = [*model.image_keys, model.state_key]
+    with torch.no_grad():
+        for i in range(3):
+            z = model.encode(stored_observation({k: branches.start[k][i : i + 1] for k in keys}))
+            z = {k: v.repeat_interleave(3, 0) for k, v in z.items()}
+            acts = torch.from_numpy(own[i]).float()
+            mid = model.step(z, acts[:, :f])
+            end = model.step(mid, acts[:, f:])
+            branches.mid[model.state_key][i] = mid[model.state_key].numpy()
+            branches.end[model.state_key][i] = end[model.state_key].numpy()
+    out = sibling_r2(model, branches)
+    for h in (1, 2):
+        assert out[f"sibling_r2/{h}/state"] > 1 - 1e-4
+        assert out[f"sibling_r2/{h}/{TACTILE}"] < 0.5  # random images: not its rollouts
+
+    with pytest.raises(ValueError, match="two complete candidate"):
+        sibling_r2(model, random_branches(model, own, np.eye(3, dtype=bool)))
