@@ -105,15 +105,11 @@ def format_table(results: dict) -> str:
 @draccus.wrap()
 def evaluate(cfg: EvalWorldModelConfig) -> dict:
     torch.manual_seed(cfg.seed)
-    sets = None
+    branches = None
     if cfg.branches:  # read and checked first: before the long evaluation
-        from lerobot_vital.verifiers.candidates import CandidateSets
+        from lerobot_vital.verifiers.candidates import load_branches
 
-        sets = CandidateSets.load(cfg.branches)
-        if sets.branches is None:
-            raise ValueError(
-                f"branches={cfg.branches}: these candidate sets were recorded without their branches"
-            )
+        branches = load_branches(cfg.branches)
     model = load_world_model(cfg.model_path)
     mc = model.config
     dataset = open_dataset(cfg.dataset_root, cfg.repo_id)
@@ -144,8 +140,8 @@ def evaluate(cfg: EvalWorldModelConfig) -> dict:
         model, latents, frames, episodes, cfg.rollout_chunks, cfg.max_windows
     )
     results["episodes"] = episodes
-    if sets is not None:
-        results["siblings"] = {"branches": list(cfg.branches), **sibling_r2(model, sets.branches)}
+    if branches is not None:
+        results["siblings"] = {"branches": list(cfg.branches), **sibling_r2(model, branches)}
     out = Path(cfg.output_dir)
     out.mkdir(parents=True, exist_ok=True)
     (out / "metrics.json").write_text(json.dumps(results, indent=2))

@@ -219,6 +219,17 @@ class CandidateSets:
         )
 
 
+def load_branches(paths: Sequence[str | Path]) -> Branches:
+    """The branches of the candidate sets at ``paths`` (files or directories, as :meth:`CandidateSets.load`);
+    sets recorded without them are refused, naming ``branches``."""
+    sets = CandidateSets.load(paths)
+    if sets.branches is None:
+        raise ValueError(
+            f"branches={list(map(str, paths))}: these candidate sets were recorded without their branches"
+        )
+    return sets.branches
+
+
 def candidate_files(paths: str | Path | Sequence[str | Path]) -> list[Path]:
     """The candidate-set files named by ``paths``: files, or directories of them (in name order)."""
     given = [paths] if isinstance(paths, str | Path) else list(paths)

@@ -182,15 +182,11 @@ def run_training(cfg: TrainWorldModelConfig) -> tuple[VitalWorldModel, dict]:
     latents = load_latent_cache(latent_dir)
     branches = None
     if cfg.branches:
-        from lerobot_vital.verifiers.candidates import CandidateSets
+        from lerobot_vital.verifiers.candidates import load_branches
 
-        sets = CandidateSets.load(cfg.branches)
-        if sets.branches is None:
-            raise ValueError(
-                f"branches={cfg.branches}: these candidate sets were recorded without their branches"
-            )
-        branches = branch_windows(model, sets.branches)
-        logger.info("%d candidate branches from %d steering steps", len(branches[1]), len(sets))
+        recorded = load_branches(cfg.branches)
+        branches = branch_windows(model, recorded)
+        logger.info("%d candidate branches from %d steering steps", len(branches[1]), len(recorded.complete))
     val_fn = (
         (lambda: latent_rollout_errors(model, latents, frames, val_eps, 2, cfg.dynamics.val_windows))
         if val_eps
