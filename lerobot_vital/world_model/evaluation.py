@@ -98,13 +98,13 @@ def sibling_r2(model: VitalWorldModel, branches, batch_size: int = 64) -> dict[s
     """
     rows = np.argwhere(branches.complete)
     group = torch.from_numpy(rows[:, 0])
-    _, counts = torch.unique(group, return_counts=True)
+    _, inv, counts = torch.unique(group, return_inverse=True, return_counts=True)
     if int((counts > 1).sum()) == 0:
         raise ValueError("no steering step has two complete candidate branches to compare")
     was = model.training
     model.eval()
     tokens, actions, states = branch_windows(model, branches, batch_size)
-    keep = (counts > 1)[torch.unique(group, return_inverse=True)[1]]
+    keep = (counts > 1)[inv]
     tokens, actions, states, group = [t[keep] for t in tokens], actions[keep], states[keep], group[keep]
     out: dict[str, float] = {}
     preds: list[list[Tensor]] = [[] for _ in range(actions.shape[1])]
@@ -131,7 +131,7 @@ def sibling_r2(model: VitalWorldModel, branches, batch_size: int = 64) -> dict[s
             out[f"sibling_rms/{h + 1}/{key}"] = float((ct**2).mean().sqrt())
             out[f"pred_rms/{h + 1}/{key}"] = float((cp**2).mean().sqrt())
     out["num_candidates"] = float(len(group))
-    out["num_steps"] = float(len(torch.unique(group)))
+    out["num_steps"] = float((counts > 1).sum())
     model.train(was)
     return out
 
