@@ -17,13 +17,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from lerobot_vital.steering.timing import machine_description
 from lerobot_vital.world_model import load_world_model
 from lerobot_vital.world_model.cache import FrameCache
 from lerobot_vital.world_model.losses import foreground_mask
@@ -105,7 +105,7 @@ def main() -> None:
                 f"{100 * m['foreground_fraction']:.1f} % |"
             )
     out = {
-        "machine": f"{platform.machine()} cpu, {args.threads} torch thread(s)",
+        "machine": machine_description(args.threads),
         "cache": args.cache,
         "frames": len(index),
         "seconds": seconds,

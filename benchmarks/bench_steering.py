@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import statistics
 import tempfile
 import time
@@ -20,7 +19,7 @@ from pathlib import Path
 import torch
 
 from lerobot_vital.experiment.base_policy import make_sim_diffusion_config, save_untrained_policy
-from lerobot_vital.steering.timing import STAGES
+from lerobot_vital.steering.timing import STAGES, machine_description
 
 MODES = ("base", "visual_lookahead", "tactile_sampling", "tactile_guidance", "naive_fusion", "vital")
 #: (row, mode, lookahead horizon, lookahead_actions): every mode as the paper runs it, visual lookahead over
@@ -144,9 +143,7 @@ def main() -> None:
     for r in rows:
         print(" | ".join([f"{r['mode']:>20}", *[f"{r[k]:>20.1f}" for k in STAGES]]))
     out = {
-        "device": args.device
-        if args.device != "cpu"
-        else f"cpu ({platform.processor() or platform.machine()}, {torch.get_num_threads()} threads)",
+        "device": machine_description(torch.get_num_threads(), args.device),
         "cuda_device": torch.cuda.get_device_name() if args.device.startswith("cuda") else None,
         "num_candidates": args.num_candidates,
         "image_size": s,

@@ -20,7 +20,6 @@ from __future__ import annotations
 import itertools
 import json
 import math
-import platform
 import statistics
 from collections.abc import Callable
 from pathlib import Path
@@ -30,6 +29,7 @@ import torch
 
 from lerobot_vital.steering.interfaces import STATE_KEY, LatentVisualVerifier, image_keys_of
 from lerobot_vital.steering.steerer import align_draws
+from lerobot_vital.steering.timing import machine_description
 from lerobot_vital.verifiers.candidates import (
     CandidateSets,
     CandidateSetWriter,
@@ -677,7 +677,7 @@ def write_results(args, seconds: float, episodes: list, summary: dict, steps: li
     """Write a benchmark's JSON to ``args.out`` (machine, components, task, seeds and duration first, then
     ``fields``, the episodes, the summary and the per-step rows) and say where; returns it."""
     results = {
-        "machine": f"{platform.machine()} cpu, {args.threads} torch thread(s)",
+        "machine": machine_description(args.threads),
         "policy_path": args.policy_path,
         "world_model": args.world_model,
         "visual_verifier": args.visual_verifier,
@@ -705,7 +705,7 @@ def write_policy_results(args, count: int, seconds: float, policies: dict, **fie
     took ``--policy_name`` / ``--policy_mode``, the duration, then the per-policy results; returns it."""
     runs = getattr(args, "policy_runs", [])
     results = {
-        "machine": f"{platform.machine()} cpu, {args.threads} torch thread(s)",
+        "machine": machine_description(args.threads),
         "task": args.task,
         "seeds": [args.seed, args.seed + count - 1],
         **fields,

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from lerobot_vital.envs.configuration_vital_sim import ACTION_NAMES
 from lerobot_vital.experiment.pipeline import GOALS, METHODS, ExperimentConfig, TaskRun, maybe_json
-from lerobot_vital.steering.timing import STAGES
+from lerobot_vital.steering.timing import STAGES, machine_description
 
 
 def binomial_se(successes: int, n: int) -> float:
@@ -326,10 +326,8 @@ def plot_success(data: dict, path: Path) -> None:
 
 
 def write_report(cfg: ExperimentConfig, machine: str | None = None) -> dict:
-    import platform
-
     data = collect(cfg)
-    data["machine"] = machine or f"{platform.machine()} CPU, device={cfg.device}"
+    data["machine"] = machine or machine_description(device=cfg.device)
     data["eval_checkpoint"] = cfg.eval_checkpoint or "last"
     results = Path(cfg.results_dir)
     results.mkdir(parents=True, exist_ok=True)

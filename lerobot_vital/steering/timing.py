@@ -2,14 +2,49 @@
 
 from __future__ import annotations
 
+import os
+import platform
 import time
 from collections import defaultdict
 from contextlib import contextmanager
+from pathlib import Path
 
 import torch
 
 #: the stages every steering step reports, in the order of the paper's Table 3
 STAGES = ("sampling", "interleaving", "visual_verification", "tactile_verification", "total")
+
+
+def cpu_name(cpuinfo: str | Path = "/proc/cpuinfo") -> str:
+    """The CPU's model name (Linux ``/proc/cpuinfo``; else :func:`platform.processor`, else the architecture).
+
+    Reports carry it because results depend on it: the steered rollouts are chaotic, and two CPUs that
+    round a matrix product differently (other vector units, other kernels) can end an episode differently.
+    """
+    try:
+        for line in Path(cpuinfo).read_text().splitlines():
+            key, _, value = line.partition(":")
+            if key.strip() in ("model name", "Model", "cpu model") and value.strip():
+                return value.strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def machine_description(threads: int | None = None, device: str = "cpu") -> str:
+    """``x86_64 CPU (AMD EPYC, 2 cores)`` plus ``, 1 torch thread(s)`` with ``threads`` and ``, device=cuda``
+    (with that GPU's name) off the CPU: the ``machine`` field of every report and benchmark JSON."""
+    text = f"{platform.machine()} CPU ({cpu_name()}, {os.cpu_count()} cores)"
+    if threads is not None:
+        text += f", {threads} torch thread(s)"
+    if device != "cpu":
+        name = (
+            torch.cuda.get_device_name(device)
+            if device.startswith("cuda") and torch.cuda.is_available()
+            else ""
+        )
+        text += f", device={device}" + (f" ({name})" if name else "")
+    return text
 
 
 class StageTimer:
