@@ -10,7 +10,7 @@ from torch import Tensor
 
 from lerobot_vital.world_model import metrics as M
 from lerobot_vital.world_model.cache import FrameCache
-from lerobot_vital.world_model.losses import OptionalLPIPS
+from lerobot_vital.world_model.losses import OptionalLPIPS, within_group
 from lerobot_vital.world_model.model import VitalWorldModel
 from lerobot_vital.world_model.trainer import branch_windows, gather_windows, window_starts
 
@@ -73,15 +73,6 @@ def latent_rollout_errors(
     return out
 
 
-def within_group(x: Tensor, group: Tensor) -> Tensor:
-    """(M, ...) rows minus the mean of their group (``group`` (M,) ids): what differs between siblings."""
-    _, inv = torch.unique(group, return_inverse=True)
-    flat = x.reshape(len(x), -1).double()
-    sums = torch.zeros(int(inv.max()) + 1, flat.shape[1], dtype=flat.dtype).index_add_(0, inv, flat)
-    mean = sums / torch.bincount(inv).unsqueeze(1)
-    return (flat - mean[inv]).view_as(x)
-
-
 @torch.no_grad()
 def sibling_r2(model: VitalWorldModel, branches, batch_size: int = 64) -> dict[str, float]:
     """How much of what differs between the candidates of one steering step the world model predicts.
@@ -96,14 +87,12 @@ def sibling_r2(model: VitalWorldModel, branches, batch_size: int = 64) -> dict[s
     every candidate alike. Also ``sibling_rms/<h>/<key>`` of the real and ``pred_rms`` of the predicted
     differences, and ``num_candidates`` / ``num_steps``; steps with one complete candidate are left out.
     """
-    rows = np.argwhere(branches.complete)
-    group = torch.from_numpy(rows[:, 0])
-    _, inv, counts = torch.unique(group, return_inverse=True, return_counts=True)
-    if int((counts > 1).sum()) == 0:
+    if not (np.asarray(branches.complete).sum(1) > 1).any():  # before encoding every branch
         raise ValueError("no steering step has two complete candidate branches to compare")
     was = model.training
     model.eval()
-    tokens, actions, states = branch_windows(model, branches, batch_size)
+    tokens, actions, states, group = branch_windows(model, branches, batch_size)
+    _, inv, counts = torch.unique(group, return_inverse=True, return_counts=True)
     keep = (counts > 1)[inv]
     tokens, actions, states, group = [t[keep] for t in tokens], actions[keep], states[keep], group[keep]
     out: dict[str, float] = {}
@@ -125,7 +114,7 @@ def sibling_r2(model: VitalWorldModel, branches, batch_size: int = 64) -> dict[s
             ("state", torch.cat(pred_states[h]), states[:, h + 1]),
         ]
         for key, p, t in pairs:
-            cp, ct = within_group(p, group), within_group(t, group)
+            cp, ct = within_group(p.double(), group), within_group(t.double(), group)
             ss = float((ct**2).sum())
             out[f"sibling_r2/{h + 1}/{key}"] = 1.0 - float(((cp - ct) ** 2).sum()) / max(ss, 1e-12)
             out[f"sibling_rms/{h + 1}/{key}"] = float((ct**2).mean().sqrt())

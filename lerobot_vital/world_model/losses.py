@@ -13,6 +13,17 @@ logger = logging.getLogger(__name__)
 SOBEL_X = torch.tensor([[-1.0, 0.0, 1.0], [-2.0, 0.0, 2.0], [-1.0, 0.0, 1.0]]) / 8.0
 
 
+def within_group(x: Tensor, group: Tensor) -> Tensor:
+    """(M, ...) rows minus the mean of their group (``group`` (M,) ids): what differs between siblings.
+    Differentiable; the means are summed in float64 and the result keeps ``x``'s dtype."""
+    _, inv = torch.unique(group, return_inverse=True)
+    flat = x.reshape(len(x), -1)
+    sums = torch.zeros(int(inv.max()) + 1, flat.shape[1], dtype=torch.float64, device=x.device)
+    sums = sums.index_add(0, inv, flat.double())
+    mean = (sums / torch.bincount(inv).unsqueeze(1)).to(x.dtype)
+    return (flat - mean[inv]).view_as(x)
+
+
 def image_gradients(images: Tensor) -> tuple[Tensor, Tensor]:
     """Sobel gradients of (B, C, H, W) per channel -> (gx, gy), each (B, C, H, W)."""
     c = images.shape[1]

@@ -186,7 +186,9 @@ def run_training(cfg: TrainWorldModelConfig) -> tuple[VitalWorldModel, dict]:
 
         recorded = load_branches(cfg.branches)
         branches = branch_windows(model, recorded)
-        logger.info("%d candidate branches from %d steering steps", len(branches[1]), len(recorded.complete))
+        logger.info(
+            "%d candidate branches from %d steering steps", len(branches.step), len(recorded.complete)
+        )
     val_fn = (
         (lambda: latent_rollout_errors(model, latents, frames, val_eps, 2, cfg.dynamics.val_windows))
         if val_eps
@@ -228,7 +230,7 @@ def run_training(cfg: TrainWorldModelConfig) -> tuple[VitalWorldModel, dict]:
         "final_dynamics_loss": dyn_losses[-1] if dyn_losses else None,
         "init_from": cfg.init_from,
         "branches": list(cfg.branches),
-        "num_branches": 0 if branches is None else len(branches[1]),
+        "num_branches": 0 if branches is None else len(branches.step),
     }
     if val_eps:
         info["held_out"] = latent_rollout_errors(model, latents, frames, val_eps, 2, cfg.dynamics.val_windows)

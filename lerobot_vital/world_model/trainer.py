@@ -14,7 +14,7 @@ import random
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -31,6 +31,7 @@ from lerobot_vital.world_model.losses import (
     foreground_mask,
     hinge_d_loss,
     reconstruction_loss,
+    within_group,
 )
 from lerobot_vital.world_model.model import VitalWorldModel
 
@@ -69,10 +70,41 @@ class DynamicsTrainConfig:
     #: with candidate branches given (``lerobot-vital-train-world-model --branches``), the share of steps
     #: whose batch is drawn from them: sibling futures of the same state under different action chunks.
     branch_fraction: float = 0.5
+    #: how a batch of branches is drawn: "windows" (``batch_size`` complete candidates of any steps) or
+    #: "steps" (every complete candidate of ``branch_steps_per_batch`` steering steps, so that the batch
+    #: holds siblings to compare; the sibling loss needs it).
+    branch_batches: str = "windows"
+    branch_steps_per_batch: int = 4
+    #: with "steps": draw only from this share of the steps (those whose candidates' real final
+    #: observation of ``branch_focus_key`` differs most between them; 1 keeps every step).
+    branch_focus: float = 1.0
+    #: image key whose between-candidate spread picks the steps; empty: the tactile key when the world
+    #: model has one, else every image key.
+    branch_focus_key: str = ""
+    #: weight of the loss on what differs between one step's candidates: the MSE between predictions and
+    #: targets each centred on their step's mean (what a verifier compares). Needs branch_batches "steps".
+    sibling_loss_weight: float = 0.0
 
     def __post_init__(self) -> None:
         if not 0 <= self.branch_fraction <= 1:
             raise ValueError(f"dynamics.branch_fraction must be in [0, 1], got {self.branch_fraction}")
+        if self.branch_batches not in ("windows", "steps"):
+            raise ValueError(
+                f"dynamics.branch_batches must be 'windows' or 'steps', got {self.branch_batches!r}"
+            )
+        if self.branch_steps_per_batch < 1:
+            raise ValueError(
+                f"dynamics.branch_steps_per_batch must be >= 1, got {self.branch_steps_per_batch}"
+            )
+        if not 0 < self.branch_focus <= 1:
+            raise ValueError(f"dynamics.branch_focus must be in (0, 1], got {self.branch_focus}")
+        if self.sibling_loss_weight < 0:
+            raise ValueError(f"dynamics.sibling_loss_weight must be >= 0, got {self.sibling_loss_weight}")
+        if self.branch_batches != "steps" and (self.sibling_loss_weight > 0 or self.branch_focus < 1):
+            raise ValueError(
+                "dynamics.sibling_loss_weight and dynamics.branch_focus compare one step's candidates: "
+                "they need dynamics.branch_batches='steps'"
+            )
 
 
 @dataclass
@@ -193,14 +225,22 @@ def gather_windows(
     return tokens, actions, states
 
 
+class BranchWindows(NamedTuple):
+    """Windows of the complete candidate branches, in the layout of :func:`gather_windows`: tokens per
+    image key (M, k+1, P, D) float16, normalised actions (M, k, F*A), normalised states (M, k+1, S), and
+    ``step`` (M,): the steering step (row of the candidate set) each one branched from."""
+
+    tokens: list[Tensor]
+    actions: Tensor
+    states: Tensor
+    step: Tensor
+
+
 @torch.no_grad()
-def branch_windows(
-    model: VitalWorldModel, branches, batch_size: int = 64
-) -> tuple[list[Tensor], Tensor, Tensor]:
+def branch_windows(model: VitalWorldModel, branches, batch_size: int = 64) -> BranchWindows:
     """Training windows from candidate branches (:class:`~lerobot_vital.verifiers.candidates.Branches`) that
     ran to the end of their lookahead: each start, the real observation after every block of the
-    candidate's executed actions, encoded as at steering time. Same layout as :func:`gather_windows`:
-    tokens per key (M, k+1, P, D) float16, normalised actions (M, k, F*A), normalised states (M, k+1, S)."""
+    candidate's executed actions, encoded as at steering time."""
     from lerobot_vital.verifiers.candidates import stored_observation
 
     keys = [*model.image_keys, model.state_key]
@@ -237,11 +277,36 @@ def branch_windows(
     model.train(was_training)
     actions = torch.from_numpy(branches.actions[rows[:, 0], rows[:, 1]]).float()  # (M, 2F, A)
     actions = model.normalize_actions(actions).reshape(len(rows), 2, -1)
-    return (
+    return BranchWindows(
         [torch.stack(t, dim=1) for t in tokens],
         actions,
         model.normalize_state(torch.stack(states, dim=1)),
+        torch.from_numpy(rows[:, 0]),
     )
+
+
+def branch_steps(
+    model: VitalWorldModel, windows: BranchWindows, focus: float = 1.0, focus_key: str = ""
+) -> list[Tensor]:
+    """The steering steps with at least two complete candidates, as rows of ``windows`` per step; with
+    ``focus`` < 1 only that share of them whose candidates' real final tokens of ``focus_key`` (default:
+    the tactile key, else every image key) spread most between them (mean per-dimension variance)."""
+    keys = [focus_key] if focus_key else [model.tactile_key] if model.tactile_key else model.image_keys
+    unknown = sorted(set(keys) - set(model.image_keys))
+    if unknown:
+        raise KeyError(
+            f"dynamics.branch_focus_key {unknown} is not an image key of the world model: {model.image_keys}"
+        )
+    ids, counts = torch.unique(windows.step, return_counts=True)
+    members = [torch.nonzero(windows.step == i).flatten() for i in ids[counts > 1]]
+    if not members:
+        raise ValueError("no steering step has two complete candidate branches to train on as siblings")
+    if focus < 1:
+        final = torch.cat([windows.tokens[model.image_keys.index(k)][:, -1].flatten(1) for k in keys], dim=1)
+        spread = torch.stack([final[m].float().var(0).mean() for m in members])
+        keep = max(1, round(focus * len(members)))
+        members = [members[i] for i in torch.argsort(spread, descending=True)[:keep].sort().values]
+    return members
 
 
 class RolloutLoss(nn.Module):
@@ -252,7 +317,16 @@ class RolloutLoss(nn.Module):
         self.dynamics = model.dynamics
         self.state_weight = state_weight
 
-    def forward(self, tokens: list[Tensor], actions: Tensor, states: Tensor) -> tuple[Tensor, Tensor]:
+    def forward(
+        self,
+        tokens: list[Tensor],
+        actions: Tensor,
+        states: Tensor,
+        group: Tensor | None = None,
+        sibling_weight: float = 0.0,
+    ) -> tuple[Tensor, Tensor]:
+        """``group`` (B,) ids of the windows that are siblings (one steering step's candidates): the loss
+        adds ``sibling_weight`` times the same MSEs on predictions and targets centred on their group."""
         k = actions.shape[1]
         cur = [t[:, 0] for t in tokens]
         st = states[:, 0]
@@ -262,6 +336,16 @@ class RolloutLoss(nn.Module):
             preds, st = self.dynamics([c.unsqueeze(1) for c in cur], actions[:, j : j + 1], st.unsqueeze(1))
             loss = sum(F.mse_loss(p, t[:, j + 1]) for p, t in zip(preds, tokens, strict=True))
             loss = loss + self.state_weight * F.mse_loss(st, states[:, j + 1])
+            if group is not None and sibling_weight > 0:
+                # centring is linear: the centred prediction's error is the centred error
+                centred = sum(
+                    within_group(p - t[:, j + 1], group).pow(2).mean()
+                    for p, t in zip(preds, tokens, strict=True)
+                )
+                centred = (
+                    centred + self.state_weight * within_group(st - states[:, j + 1], group).pow(2).mean()
+                )
+                loss = loss + sibling_weight * centred
             per_step.append(loss.detach())
             total = total + loss
             cur = preds
@@ -288,12 +372,13 @@ def train_dynamics(
     wandb_run=None,
     val_fn=None,
     stop_at: int | None = None,
-    branches: tuple[list[Tensor], Tensor, Tensor] | None = None,
+    branches: BranchWindows | None = None,
 ) -> list[float]:
     """Train ``model.dynamics`` on cached latents; resumes from ``checkpoint_dir`` if it holds a checkpoint.
 
     ``stop_at`` ends this call after that step (saving a checkpoint), as a time-limited job would.
-    ``branches`` (:func:`branch_windows`): a ``config.branch_fraction`` of the steps trains on them.
+    ``branches`` (:func:`branch_windows`): a ``config.branch_fraction`` of the steps trains on them, as
+    single windows or whole steering steps (``config.branch_batches``).
     Returns the per-step training losses of this call.
     """
     accelerator = accelerator or _make_accelerator(amp)
@@ -326,6 +411,10 @@ def train_dynamics(
                 f"no training window of {k} blocks x {model.block_size} frames fits in the training episodes; "
                 "lower dynamics.rollout_horizons or block_size"
             )
+    sibling_steps = None
+    if branches is not None and config.branch_batches == "steps":
+        sibling_steps = branch_steps(model, branches, config.branch_focus, config.branch_focus_key)
+        logger.info("branch batches: %d steering steps of siblings", len(sibling_steps))
     rank = accelerator.process_index
     losses: list[float] = []
     model.dynamics.train()
@@ -342,12 +431,19 @@ def train_dynamics(
         torch.manual_seed(seed * 1_000_003 + step * 97 + rank)  # dropout, reproducible across resumes
         gen = torch.Generator().manual_seed(seed * 7_919 + step * 31 + rank)
         on_branches = branches is not None and float(torch.rand((), generator=gen)) < config.branch_fraction
+        group = None
         if on_branches:
-            rows = torch.randint(len(branches[1]), (config.batch_size,), generator=gen)
+            if sibling_steps is None:
+                rows = torch.randint(len(branches.step), (config.batch_size,), generator=gen)
+            else:
+                pick = torch.randint(len(sibling_steps), (config.branch_steps_per_batch,), generator=gen)
+                rows = torch.cat([sibling_steps[int(i)] for i in pick])
+                # the same step drawn twice is two groups: its copies are compared within themselves
+                group = torch.cat([torch.full((len(sibling_steps[int(i)]),), j) for j, i in enumerate(pick)])
             tokens, actions, states = (
-                [t[rows].float() for t in branches[0]],
-                branches[1][rows],
-                branches[2][rows],
+                [t[rows].float() for t in branches.tokens],
+                branches.actions[rows],
+                branches.states[rows],
             )
             k = actions.shape[1]
         else:
@@ -360,7 +456,13 @@ def train_dynamics(
             actions = noiser(actions, mask_prob, gen)
         dev = accelerator.device
         with accelerator.autocast():
-            loss, per_step = loss_module([t.to(dev) for t in tokens], actions.to(dev), states.to(dev))
+            loss, per_step = loss_module(
+                [t.to(dev) for t in tokens],
+                actions.to(dev),
+                states.to(dev),
+                None if group is None else group.to(dev),
+                config.sibling_loss_weight,
+            )
         optimizer.zero_grad(set_to_none=True)
         accelerator.backward(loss)
         if config.grad_clip > 0:

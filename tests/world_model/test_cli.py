@@ -154,7 +154,7 @@ def test_fine_tune_the_dynamics_on_candidate_branches(tiny_dataset, tmp_path):
     assert CandidateSets.load(tmp_path / "branches").branches.keys == sorted(keys)
 
     # the windows hold what the latent cache holds for the same frames (encoded as at steering time)
-    tokens, norm_actions, states = branch_windows(base, branches)
+    tokens, norm_actions, states, step = branch_windows(base, branches)
     assert len(norm_actions) == 2 and tokens[0].shape[:2] == (2, 3)
     cached = load_latent_cache(first["latent_cache"])[cam]
     index = starts[:2, None] + torch.tensor([0, 2, 4])

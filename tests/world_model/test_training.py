@@ -15,11 +15,15 @@ from lerobot_vital.world_model.cache import (
     load_latent_cache,
 )
 from lerobot_vital.world_model.evaluation import latent_rollout_errors, sliding_window_image_metrics
-from lerobot_vital.world_model.losses import ActionNoiser
+from lerobot_vital.world_model.losses import ActionNoiser, within_group
 from lerobot_vital.world_model.pipeline import set_stats_from_frames
 from lerobot_vital.world_model.trainer import (
     AutoencoderTrainConfig,
+    BranchWindows,
     DynamicsTrainConfig,
+    RolloutLoss,
+    branch_steps,
+    branch_windows,
     split_episodes,
     train_autoencoder,
     train_dynamics,
@@ -117,6 +121,27 @@ def test_losses_fall_and_training_resumes_exactly(tiny_dataset, tmp_path):
     for k, v in model.dynamics.state_dict().items():
         torch.testing.assert_close(v, final_a[k], rtol=0, atol=0, msg=k)
     assert (tmp_path / "ck_b" / "last").read_text() == "00000040"
+    # batches of whole steering steps of candidate branches, with the sibling loss
+    f, a = model.block_size, model.config.action_dim
+    complete = np.array([[True, True, True], [True, False, False], [True, True, False], [True, True, True]])
+    acts = np.random.default_rng(3).uniform(-1, 1, (4, 3, 2 * f, a))
+    windows = branch_windows(model, random_branches(model, acts, complete, seed=4))
+    scfg = DynamicsTrainConfig(
+        steps=4,
+        batch_size=8,
+        log_every=2,
+        save_every=4,
+        val_every=0,
+        branch_fraction=1.0,
+        branch_batches="steps",
+        branch_steps_per_batch=2,
+        branch_focus=0.5,
+        sibling_loss_weight=10.0,
+    )
+    before = {k: v.clone() for k, v in model.dynamics.state_dict().items()}
+    sib = train_dynamics(model, latents, frames, train_eps, scfg, tmp_path / "ck_s", seed=1, branches=windows)
+    assert len(sib) == 4 and np.isfinite(sib).all()
+    assert any(not torch.equal(v, before[k]) for k, v in model.dynamics.state_dict().items())
     errs = latent_rollout_errors(model, latents, frames, val_eps, num_chunks=2)
     assert errs["latent_mse/2"] > 0 and errs["copy_mse/2"] > 0
     res = sliding_window_image_metrics(model, latents, frames, val_eps, max_windows=4, compute_fid=False)
@@ -198,7 +223,7 @@ def test_sibling_r2_reads_what_differs_between_one_step_s_candidates():
     them alike), and all of it for the state when the recorded futures are its own rollouts; steps with one
     complete candidate are left out."""
     from lerobot_vital.verifiers.candidates import stored_observation
-    from lerobot_vital.world_model.evaluation import sibling_r2, within_group
+    from lerobot_vital.world_model.evaluation import sibling_r2
 
     torch.manual_seed(0)
     model = VitalWorldModel(tiny_config()).eval()
@@ -239,3 +264,59 @@ def test_sibling_r2_reads_what_differs_between_one_step_s_candidates():
 
     with pytest.raises(ValueError, match="two complete candidate"):
         sibling_r2(model, random_branches(model, own, np.eye(3, dtype=bool)))
+
+
+def test_sibling_steps_and_loss_compare_one_step_s_candidates():
+    """Branch batches of whole steps keep the steps with siblings; the focus keeps those whose final touch
+    differs most between candidates; the sibling loss reads only what differs within a step."""
+    torch.manual_seed(0)
+    model = VitalWorldModel(tiny_config()).eval()
+    f, a = model.block_size, model.config.action_dim
+    step = torch.tensor([0, 0, 0, 1, 2, 2, 3, 3, 3])  # step 1 has one complete candidate
+    spread = {0: 3.0, 2: 0.1, 3: 1.0}
+    tokens = []
+    for key in model.image_keys:
+        t = torch.zeros(len(step), 3, 16, 16)
+        if key == TACTILE:
+            for s_, scale in spread.items():
+                rows = step == s_
+                t[rows, -1] = scale * torch.randn(int(rows.sum()), 16, 16)
+        tokens.append(t.half())
+    windows = BranchWindows(tokens, torch.zeros(len(step), 2, f * a), torch.zeros(len(step), 3, 8), step)
+    as_steps = lambda members: [sorted(set(step[m].tolist())) for m in members]  # noqa: E731
+    assert as_steps(branch_steps(model, windows)) == [[0], [2], [3]]
+    assert as_steps(branch_steps(model, windows, focus=0.6)) == [[0], [3]]  # the smallest spread left out
+    # the front camera does not differ at all: any two of its steps are kept, at the step order
+    assert len(branch_steps(model, windows, focus=0.6, focus_key=model.camera_keys[0])) == 2
+    with pytest.raises(KeyError, match="branch_focus_key"):
+        branch_steps(model, windows, focus=0.5, focus_key="observation.images.top")
+    lone = BranchWindows(tokens, windows.actions, windows.states, torch.arange(len(step)))
+    with pytest.raises(ValueError, match="two complete candidate"):
+        branch_steps(model, lone)
+    with pytest.raises(ValueError, match="branch_batches"):
+        DynamicsTrainConfig(sibling_loss_weight=1.0)
+    with pytest.raises(ValueError, match="branch_focus"):
+        DynamicsTrainConfig(branch_batches="steps", branch_focus=0.0)
+
+    # targets = the model's own one-block predictions shifted by one offset per step: the sibling term is
+    # zero; shifted per candidate: it adds its weight times the centred error
+    group = torch.tensor([0, 0, 0, 1, 1, 2])
+    start = [torch.randn(6, 16, 16) for _ in model.image_keys]
+    acts = torch.randn(6, 1, f * a)
+    st0 = torch.randn(6, 8)
+    with torch.no_grad():
+        preds, st1 = model.dynamics([s_.unsqueeze(1) for s_ in start], acts, st0.unsqueeze(1))
+    shift = torch.randn(3, 1, 1)[group]
+    target = [torch.stack([s_, p + shift], dim=1) for s_, p in zip(start, preds, strict=True)]
+    states = torch.stack([st0, st1 + shift[:, 0]], dim=1)
+    loss = RolloutLoss(model, state_weight=1.0)
+    with torch.no_grad():
+        plain, _ = loss(target, acts, states)
+        sibling, _ = loss(target, acts, states, group, sibling_weight=10.0)
+        torch.testing.assert_close(sibling, plain)
+        jitter = torch.randn(6, 1, 1)
+        target = [torch.stack([s_, p + shift + jitter], dim=1) for s_, p in zip(start, preds, strict=True)]
+        plain, _ = loss(target, acts, states)
+        sibling, _ = loss(target, acts, states, group, sibling_weight=10.0)
+        centred = within_group(jitter.expand(-1, 16, 16), group).pow(2).mean() * len(model.image_keys)
+        torch.testing.assert_close(sibling, plain + 10.0 * centred)
