@@ -19,6 +19,13 @@ fi
 # pip unpacks and builds on the project's disk (several GB for torch's CUDA wheels), not in a small /tmp
 pip_tmp="$PWD/.venv/pip-tmp"
 mkdir -p "$pip_tmp"
+if ! .venv/bin/python -c 'import torch' 2>/dev/null; then
+  free_gb=$(df -Pk "$pip_tmp" | awk 'NR == 2 {print int($4 / 1048576)}')
+  if [ "${free_gb:-0}" -lt 12 ]; then
+    echo "warning: $PWD has ${free_gb} GB free; installing torch with its CUDA wheels takes about 12 GB" \
+      "(the wheels and the venv); pip fails with 'No space left on device' below that" >&2
+  fi
+fi
 TMPDIR="$pip_tmp" .venv/bin/python -m pip install -q --no-cache-dir --upgrade pip
 TMPDIR="$pip_tmp" .venv/bin/python -m pip install -q --no-cache-dir -e ".[test]"
 rm -rf "$pip_tmp"
