@@ -19,7 +19,7 @@ fi
 # pip unpacks and builds on the project's disk (several GB for torch's CUDA wheels), not in a small /tmp
 pip_tmp="$PWD/.venv/pip-tmp"
 mkdir -p "$pip_tmp"
-if ! .venv/bin/python -c 'import torch' 2>/dev/null; then
+if ! .venv/bin/python -c 'import importlib.util, sys; sys.exit(importlib.util.find_spec("torch") is None)'; then
   free_gb=$(df -Pk "$pip_tmp" | awk 'NR == 2 {print int($4 / 1048576)}')
   if [ "${free_gb:-0}" -lt 12 ]; then
     echo "warning: $PWD has ${free_gb} GB free; installing torch with its CUDA wheels takes about 12 GB" \

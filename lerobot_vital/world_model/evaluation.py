@@ -12,7 +12,7 @@ from lerobot_vital.world_model import metrics as M
 from lerobot_vital.world_model.cache import FrameCache
 from lerobot_vital.world_model.losses import OptionalLPIPS, within_group
 from lerobot_vital.world_model.model import VitalWorldModel
-from lerobot_vital.world_model.trainer import branch_windows, gather_windows, window_starts
+from lerobot_vital.world_model.trainer import branch_steps, branch_windows, gather_windows, window_starts
 
 
 def _subsample(starts: Tensor, max_windows: int, seed: int) -> Tensor:
@@ -91,10 +91,11 @@ def sibling_r2(model: VitalWorldModel, branches, batch_size: int = 64) -> dict[s
         raise ValueError("no steering step has two complete candidate branches to compare")
     was = model.training
     model.eval()
-    tokens, actions, states, group = branch_windows(model, branches, batch_size)
-    _, inv, counts = torch.unique(group, return_inverse=True, return_counts=True)
-    keep = (counts > 1)[inv]
-    tokens, actions, states, group = [t[keep] for t in tokens], actions[keep], states[keep], group[keep]
+    windows = branch_windows(model, branches, batch_size)
+    steps = branch_steps(model, windows)
+    keep = torch.cat(steps)  # rows of the steps with siblings, in their order
+    tokens, actions, states = [t[keep] for t in windows.tokens], windows.actions[keep], windows.states[keep]
+    group = windows.step[keep]
     out: dict[str, float] = {}
     preds: list[list[Tensor]] = [[] for _ in range(actions.shape[1])]
     pred_states: list[list[Tensor]] = [[] for _ in range(actions.shape[1])]
@@ -120,7 +121,7 @@ def sibling_r2(model: VitalWorldModel, branches, batch_size: int = 64) -> dict[s
             out[f"sibling_rms/{h + 1}/{key}"] = float((ct**2).mean().sqrt())
             out[f"pred_rms/{h + 1}/{key}"] = float((cp**2).mean().sqrt())
     out["num_candidates"] = float(len(group))
-    out["num_steps"] = float((counts > 1).sum())
+    out["num_steps"] = float(len(steps))
     model.train(was)
     return out
 
