@@ -11,7 +11,9 @@ actions in between.
         --instruction="wipe the orange marks" --steps=24
 
 Each steering step prints its phase and text objectives, the chosen candidate, its visual reward, the tactile
-rewards of the edit and the timing breakdown (``policy.trace`` holds the whole record).
+rewards of the edit and the timing breakdown (``policy.trace`` holds the whole record). With
+``--rerun_path=steering.rrd`` every steering step is also recorded for the rerun viewer (``rerun
+steering.rrd``): the real frames, each candidate's imagined frame and scores, the chosen and edited chunks.
 """
 
 from __future__ import annotations
@@ -24,9 +26,10 @@ import numpy as np
 import torch
 
 
-def load(policy_path: str, mode: str, device: str):
+def load(policy_path: str, mode: str, device: str, rerun_path: str | None = None):
     """The steered policy with the base policy's pre/post-processors (normalisation of observations and
-    un-normalisation of actions), as ``lerobot-eval --policy.path`` loads them."""
+    un-normalisation of actions), as ``lerobot-eval --policy.path`` loads them; with ``rerun_path`` it
+    records every steering step to that ``.rrd`` file."""
     from lerobot.configs.policies import PreTrainedConfig
 
     from lerobot_vital.scripts.record_sim import load_policy
@@ -36,7 +39,7 @@ def load(policy_path: str, mode: str, device: str):
     kind = PreTrainedConfig.from_pretrained(policy_path).type
     if kind != "vital_steered":
         raise ValueError(f"--policy_path {policy_path}: a {kind!r} policy, expected 'vital_steered'")
-    return load_policy(policy_path, device, mode=mode)
+    return load_policy(policy_path, device, mode=mode, rerun_path=rerun_path)
 
 
 def to_batch(frames: dict[str, np.ndarray], state: np.ndarray, instruction: str) -> dict:
@@ -101,11 +104,14 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     parser.add_argument("--task", default="wipe", help="the simulated task (stand-in robot only)")
     parser.add_argument("--goal", default="orange", help="the simulated scene's goal (stand-in robot only)")
+    parser.add_argument(
+        "--rerun_path", default=None, help="record every steering step to this .rrd file (rerun <file>)"
+    )
     args = parser.parse_args(argv)
     if args.steps < 1:
         parser.error(f"--steps must be at least 1, got {args.steps}")
 
-    policy, pre, post = load(args.policy_path, args.mode, args.device)
+    policy, pre, post = load(args.policy_path, args.mode, args.device, args.rerun_path)
     camera = policy.config.verifier_camera
     robot = SimRobot(
         args.task, args.goal, int(policy.base.config.input_features[camera].shape[-1]), args.seed
@@ -136,6 +142,8 @@ def main(argv: list[str] | None = None) -> dict:
             print(json.dumps({"step": step, **{k: record[k] for k in shown}}, default=float))
         if robot.act(action):
             break
+    if policy.recording is not None:
+        policy.recording.close()
     info = {k: robot.info[k] for k in ("progress", "is_success") if k in robot.info}
     summary = {"steps": step + 1, "steering_steps": len(steering), "info": info}
     print(json.dumps(summary, default=float))

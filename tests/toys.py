@@ -171,3 +171,22 @@ def load_script(relative_path: str):
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def read_rrd(path) -> dict[str, dict[str, list]]:
+    """entity path -> column -> values over the file's rows, in frame order (a finished file)."""
+    import numpy as np
+    from rerun.experimental import RrdReader
+
+    merged: dict[str, dict[str, list]] = {}
+    for chunk in RrdReader(str(path)).store().stream():
+        columns = chunk.to_record_batch().to_pydict()
+        entity = merged.setdefault(chunk.entity_path, {})
+        for name, values in columns.items():
+            entity.setdefault(name, []).extend(values)
+    for entity in merged.values():
+        if "frame" in entity:
+            order = np.argsort(entity["frame"], kind="stable")
+            for name in entity:
+                entity[name] = [entity[name][i] for i in order]
+    return merged

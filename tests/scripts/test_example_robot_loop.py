@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from toys import load_script
+from toys import load_script, read_rrd
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -14,15 +14,21 @@ def _example():
     return load_script("examples/steer_on_robot.py")
 
 
-def test_robot_loop_steers_a_chunk_every_eight_steps(capsys):
+def test_robot_loop_steers_a_chunk_every_eight_steps(capsys, tmp_path):
     example = _example()
     bundle = str(ROOT / "checkpoints" / "vital_sim" / "wipe")
-    summary = example.main([f"--policy_path={bundle}", "--steps=9", "--seed=3"])
+    recording = tmp_path / "steering.rrd"
+    summary = example.main([f"--policy_path={bundle}", "--steps=9", "--seed=3", f"--rerun_path={recording}"])
     assert summary["steps"] == 9
     assert summary["steering_steps"] == 2  # steps 0 and 8: a new chunk when the 8 queued actions are used
     printed = capsys.readouterr().out
     assert '"tactile_text": "wipe the board"' in printed
     assert 0.0 <= summary["info"]["progress"] <= 1.0
+    # the rerun recording holds both steering steps, with the ten candidates' imagined front views
+    data = read_rrd(recording)
+    assert data["/env0/chosen"]["frame"] == [0, 8]
+    assert len(data["/env0/scores/visual"]["Scalars:scalars"][0]) == 10
+    assert len(data["/env0/imagined/candidates/9"]["frame"]) == 2
 
 
 def test_robot_observation_errors_name_the_camera_and_the_missing_key():

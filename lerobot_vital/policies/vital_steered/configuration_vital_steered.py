@@ -100,6 +100,12 @@ class VitalSteeredConfig(PreTrainedConfig):
         trace_path: JSON-lines file receiving one record per steering step (chosen candidate, rewards,
             the tactile edit's shift per action dimension, phase, timing). Records are also kept in
             ``policy.trace``.
+        rerun_path: ``.rrd`` file receiving a rerun recording of every steering step, written as the
+            policy steers (``rerun <file>`` opens it): the real camera and GelSight frames, every
+            candidate's imagined final frame and the chosen one's decoded views, the candidates' visual
+            and tactile scores, the rewards, the candidates', anchor's and executed chunk's paths, the
+            executed actions, the phase and the timing (``lerobot_vital.steering.recording``). An existing
+            file is never overwritten. Not saved with the policy.
     """
 
     base_policy_path: str | None = None
@@ -128,6 +134,7 @@ class VitalSteeredConfig(PreTrainedConfig):
 
     seed: int | None = 0
     trace_path: str | None = None
+    rerun_path: str | None = None
 
     # Unused by the wrapper (the base policy's processors do the normalisation); kept for LeRobot's API.
     normalization_mapping: dict[str, NormalizationMode] = field(

@@ -34,6 +34,7 @@ from lerobot_vital.steering.interfaces import (
     image_keys_of,
 )
 from lerobot_vital.steering.phases import Phase, PhasePlan, PhaseTracker, load_phase_plans
+from lerobot_vital.steering.recording import SteeringRecording
 from lerobot_vital.steering.sampling import DiffusionSampler
 from lerobot_vital.steering.steerer import Steerer, SteeringResult
 
@@ -194,6 +195,17 @@ class VitalSteeredPolicy(PreTrainedPolicy):
             tactile_world_model=self.tactile_world_model,
         )
         self.trace: list[dict] = []
+        self.recording = (
+            SteeringRecording(
+                config.rerun_path,
+                self.codec,
+                self.sampler.executed,
+                self.world_model,
+                config.verifier_camera,
+            )
+            if config.rerun_path
+            else None
+        )
         self._resets = -1  # reset() counts episodes: the k-th one seeds the steering noise with seed + k
         self.reset()
 
@@ -390,11 +402,21 @@ class VitalSteeredPolicy(PreTrainedPolicy):
             generator=self.generator,
             noise=noise,
         )
-        self._after_step(result, raw, phases)
+        step = self._step
+        records = self._after_step(result, raw, phases)
+        if self.recording is not None:
+            # base mode has no world-model observation: the real frames are the policy's own inputs
+            seen = (
+                raw if raw is not None else self.codec.unnormalize({k: v[:, -1] for k, v in history.items()})
+            )
+            self.recording.log(result, seen, records, episode=self._resets, episode_step=step)
         self.last_steering = {"history": history, "raw_observation": raw, "phases": phases, "result": result}
         return result.actions
 
-    def _after_step(self, result: SteeringResult, raw: dict[str, Tensor] | None, phases: list[Phase]) -> None:
+    def _after_step(
+        self, result: SteeringResult, raw: dict[str, Tensor] | None, phases: list[Phase]
+    ) -> list[dict]:
+        """Phase updates and the trace; returns the step's trace records, one per env."""
         best_visual = result.best_visual()
         vv = self.visual_verifier
         # Tactile-only modes have no imagined scores: their phase switches are judged on the real frame.
@@ -420,6 +442,7 @@ class VitalSteeredPolicy(PreTrainedPolicy):
         switch_on = observed if on_real else best_visual
         if vv is not None and raw is not None and raw[self.config.verifier_camera].shape[0] == 1:
             vv.observe(raw[self.config.verifier_camera][0])
+        records = []
         for b, tracker in enumerate(self._trackers):
             record = {
                 "step": self._step,
@@ -447,6 +470,7 @@ class VitalSteeredPolicy(PreTrainedPolicy):
             if switched and vv is not None and b == 0:
                 vv.reset()  # a fresh verifier context per phase
             self.trace.append(record)
+            records.append(record)
             if self.config.trace_path:
                 with open(self.config.trace_path, "a") as f:
                     f.write(json.dumps(record) + "\n")
@@ -463,6 +487,7 @@ class VitalSteeredPolicy(PreTrainedPolicy):
             t["visual_verification"],
             t["tactile_verification"],
         )
+        return records
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], noise: Tensor | None = None) -> Tensor:
@@ -490,7 +515,7 @@ class VitalSteeredPolicy(PreTrainedPolicy):
         for pipeline in (self.base_preprocessor, self.base_postprocessor):
             pipeline.save_pretrained(base_dir)
             pipeline.save_pretrained(save_directory)  # lerobot-eval --policy.path loads these
-        updates: dict = {"base_policy_path": BASE_DIR, "base_policy_revision": None}
+        updates: dict = {"base_policy_path": BASE_DIR, "base_policy_revision": None, "rerun_path": None}
         for attr, sub, field_name in (
             ("world_model", WM_DIR, "world_model_path"),
             ("visual_verifier", VISUAL_DIR, "visual_verifier_path"),

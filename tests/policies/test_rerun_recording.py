@@ -1,0 +1,88 @@
+"""The rerun recording of steering (``--policy.rerun_path``), read back from the ``.rrd`` file."""
+
+import numpy as np
+import pytest
+import torch
+from test_vital_steered import _batch, _policy
+from toys import FRONT, GEL, WRIST, read_rrd
+
+
+def _run(policy, steps: int, seed: int = 0) -> list[torch.Tensor]:
+    return [policy.select_action(_batch(seed=seed + s)) for s in range(steps)]
+
+
+def test_the_recording_holds_every_steering_step_as_the_trace_does(tiny_policy_dir, tmp_path):
+    path = tmp_path / "runs" / "steering.rrd"
+    policy = _policy(tiny_policy_dir, num_candidates=3, rerun_path=str(path))
+    actions = _run(policy, 16)  # two steering steps
+    policy.reset()
+    actions += _run(policy, 8, seed=100)  # a second episode, one step
+    policy.recording.close()
+    data = read_rrd(path)
+    trace = policy.trace
+    assert len(trace) == 3
+
+    # timelines: frame runs over the whole run, episode and episode_step place each step in its episode
+    chosen = data["/env0/chosen"]
+    assert chosen["frame"] == [0, 8, 16]
+    assert chosen["episode"] == [0, 0, 1]
+    assert chosen["episode_step"] == [0, 8, 0]
+    assert [c[0] for c in chosen["Scalars:scalars"]] == [float(r["chosen"]) for r in trace]
+    scores = data["/env0/scores/visual"]["Scalars:scalars"]
+    assert np.allclose(scores, [r["visual_scores"] for r in trace])
+    edited = data["/env0/reward/edit"]["Scalars:scalars"]
+    assert np.allclose([e[0] for e in edited], [r["edit_rewards"][-1] for r in trace])
+
+    # the executed actions, one per env step, in raw units (what the base postprocessor hands the robot)
+    logged = np.array(data["/env0/action"]["Scalars:scalars"])
+    raw = policy.base_postprocessor(torch.cat(actions).float())
+    assert data["/env0/action"]["frame"] == list(range(24))
+    assert np.allclose(logged, raw.numpy(), atol=1e-5)
+
+    # images: the real frames, the chosen candidate's decoded imagination and every candidate's front view
+    for entity in (
+        f"/env0/observation/{FRONT}",
+        f"/env0/observation/{WRIST}",
+        f"/env0/observation/{GEL}",
+        f"/env0/imagined/chosen/{FRONT}",
+        f"/env0/imagined/chosen/{GEL}",
+        *(f"/env0/imagined/candidates/{i}" for i in range(3)),
+    ):
+        assert len(data[entity]["frame"]) == 3, entity
+
+    # paths: the anchor is the chosen candidate's executed chunk; the edit moved the executed one off it
+    last = policy.last_steering["result"]
+    candidates = data["/env0/plan/candidates"]["LineStrips3D:strips"][-1]
+    anchor = data["/env0/plan/anchor"]["LineStrips3D:strips"][-1][0]
+    executed = data["/env0/plan/executed"]["LineStrips3D:strips"][-1][0]
+    assert len(candidates) == 3
+    assert np.allclose(anchor, candidates[last.chosen[0]])
+    expected = policy.codec.unnormalize_action(last.actions)[0, :, :3].cumsum(0)
+    assert np.allclose(np.array(executed)[1:], expected.numpy(), atol=1e-5)
+    assert not np.allclose(anchor, executed)
+    assert {"/timing_ms/total", "/timing_ms/sampling", "/env0/phase"} <= set(data)
+
+
+def test_base_mode_records_the_policys_own_frames_and_actions(tiny_policy_dir, tmp_path):
+    path = tmp_path / "base.rrd"
+    policy = _policy(tiny_policy_dir, mode="base", rerun_path=str(path))
+    _run(policy, 8)
+    policy.recording.close()
+    data = read_rrd(path)
+    assert len(data[f"/env0/observation/{FRONT}"]["frame"]) == 1
+    assert len(data["/env0/action"]["frame"]) == 8
+    assert not any(entity.startswith(("/env0/imagined", "/env0/scores")) for entity in data)
+
+
+def test_an_existing_recording_is_never_overwritten_nor_saved_with_the_policy(tiny_policy_dir, tmp_path):
+    path = tmp_path / "steering.rrd"
+    path.write_bytes(b"an earlier run")
+    with pytest.raises(FileExistsError, match="policy.rerun_path"):
+        _policy(tiny_policy_dir, mode="base", rerun_path=str(path))
+    assert path.read_bytes() == b"an earlier run"
+
+    policy = _policy(tiny_policy_dir, mode="base", rerun_path=str(tmp_path / "new.rrd"))
+    policy.save_pretrained(tmp_path / "steered")
+    from lerobot_vital import VitalSteeredPolicy
+
+    assert VitalSteeredPolicy.from_pretrained(tmp_path / "steered").config.rerun_path is None
