@@ -81,6 +81,55 @@ class SteeringRecording:
         self.stream = rr.RecordingStream(application_id)
         self.stream.save(str(self.path))
         self.frame = 0  # env steps over the whole run
+        self._laid_out = False
+
+    def _send_layout(self, image_keys: list[str], num_candidates: int, steered: bool) -> None:
+        """The viewer's layout for env 0: real and imagined frames on the left, the candidates' imagined
+        views below them, scores, rewards, paths, actions and phases on the right."""
+        import rerun.blueprint as rrb
+
+        def short(key: str) -> str:
+            return key.rsplit(".", 1)[-1]
+
+        env = "env0"
+        frames = [
+            rrb.Horizontal(
+                *(
+                    rrb.Spatial2DView(origin=f"{env}/observation/{k}", name=f"real {short(k)}")
+                    for k in image_keys
+                )
+            )
+        ]
+        if steered:
+            frames.append(
+                rrb.Horizontal(
+                    *(
+                        rrb.Spatial2DView(
+                            origin=f"{env}/imagined/chosen/{k}", name=f"chosen: imagined {short(k)}"
+                        )
+                        for k in image_keys
+                    )
+                )
+            )
+            frames.append(
+                rrb.Grid(
+                    *(
+                        rrb.Spatial2DView(origin=f"{env}/imagined/candidates/{i}", name=f"candidate {i}")
+                        for i in range(num_candidates)
+                    ),
+                    name="candidates: imagined " + short(self.verifier_camera),
+                )
+            )
+        plots = [
+            rrb.TimeSeriesView(origin=f"{env}/scores", name="candidates' scores"),
+            rrb.TimeSeriesView(contents=[f"{env}/reward/**", f"{env}/chosen"], name="rewards, chosen"),
+            rrb.Spatial3DView(origin=f"{env}/plan", name="chunk paths"),
+            rrb.TimeSeriesView(origin=f"{env}/action", name="executed actions"),
+            rrb.TextLogView(origin=f"{env}/phase", name="phase"),
+        ]
+        self.stream.send_blueprint(
+            rrb.Blueprint(rrb.Horizontal(rrb.Vertical(*frames), rrb.Vertical(*plots)), collapse_panels=True)
+        )
 
     def close(self) -> None:
         """Finish the file (its footer; a process that exits without it finishes it too)."""
@@ -111,6 +160,11 @@ class SteeringRecording:
         batch, h = executed.shape[:2]
         n = result.candidates.shape[0] // batch if result.candidates is not None else 1
         imagined = self._decode(result.imagined)
+        # the images among the observation's entries (not the state)
+        image_keys = [k for k, v in (raw_observation or {}).items() if v.dim() >= 4 and v.shape[-3] == 3]
+        if not self._laid_out:
+            self._send_layout(image_keys, n, steered=bool(imagined))
+            self._laid_out = True
         for key, value in records[0]["timing_ms"].items():
             log(f"timing_ms/{key}", rr.Scalars(float(value)))
         for b, record in enumerate(records):
@@ -122,9 +176,8 @@ class SteeringRecording:
                     f"{record['tactile_text']!r}" + (" (switches)" if record.get("phase_switch") else "")
                 ),
             )
-            for key, frames in (raw_observation or {}).items():
-                if frames.dim() >= 4 and frames.shape[-3] == 3:  # images, not the state
-                    self._log_image(f"{env}/observation/{key}", frames[b])
+            for key in image_keys:
+                self._log_image(f"{env}/observation/{key}", raw_observation[key][b])
             chosen = record["chosen"]
             log(f"{env}/chosen", rr.Scalars(float(chosen)))
             for name in ("visual_reward", "observed_visual_reward"):

@@ -61,6 +61,10 @@ def test_the_recording_holds_every_steering_step_as_the_trace_does(tiny_policy_d
     assert np.allclose(np.array(executed)[1:], expected.numpy(), atol=1e-5)
     assert not np.allclose(anchor, executed)
     assert {"/timing_ms/total", "/timing_ms/sampling", "/env0/phase"} <= set(data)
+    # and the viewer's layout travels with the recording
+    from rerun.experimental import RrdReader
+
+    assert len(RrdReader(str(path)).blueprints()) == 1
 
 
 def test_base_mode_records_the_policys_own_frames_and_actions(tiny_policy_dir, tmp_path):
