@@ -23,12 +23,14 @@ from lerobot_vital.steering.timing import STAGES, machine_description
 
 MODES = ("base", "visual_lookahead", "tactile_sampling", "tactile_guidance", "naive_fusion", "vital")
 #: (row, mode, lookahead horizon, lookahead_actions): every mode as the paper runs it, visual lookahead over
-#: 8 steps, and the two visual-lookahead modes with the candidates' planned second chunks
+#: 8 steps, the two visual-lookahead modes with the candidates' planned second chunks, and ViTaL recording
+#: every step for rerun (``--policy.rerun_path``: its cost is in the wall time, after the stages)
 ROWS = (
     *((mode, mode, 16, "requery") for mode in MODES),
     ("visual_lookahead_8", "visual_lookahead", 8, "requery"),
     ("visual_lookahead_planned", "visual_lookahead", 16, "planned"),
     ("vital_planned", "vital", 16, "planned"),
+    ("vital_recorded", "vital", 16, "requery"),
 )
 PLAN = Path(__file__).parents[1] / "configs" / "phase_plans" / "wipe.yaml"
 
@@ -115,6 +117,7 @@ def main() -> None:
             num_candidates=args.num_candidates,
             device=args.device,
             push_to_hub=False,
+            rerun_path=str(Path(tmp.name) / f"{mode}.rrd") if mode.endswith("_recorded") else None,
         )
         policy = VitalSteeredPolicy(
             cfg,
@@ -138,10 +141,10 @@ def main() -> None:
                 "wall_ms": wall,
             }
         )
-    header = ["mode", *STAGES]
+    header = ["mode", *STAGES, "wall_ms"]
     print(" | ".join(f"{h:>20}" for h in header))
     for r in rows:
-        print(" | ".join([f"{r['mode']:>20}", *[f"{r[k]:>20.1f}" for k in STAGES]]))
+        print(" | ".join([f"{r['mode']:>20}", *[f"{r[k]:>20.1f}" for k in (*STAGES, "wall_ms")]]))
     out = {
         "device": machine_description(torch.get_num_threads(), args.device),
         "cuda_device": torch.cuda.get_device_name() if args.device.startswith("cuda") else None,
