@@ -90,3 +90,20 @@ def test_an_existing_recording_is_never_overwritten_nor_saved_with_the_policy(ti
     from lerobot_vital import VitalSteeredPolicy
 
     assert VitalSteeredPolicy.from_pretrained(tmp_path / "steered").config.rerun_path is None
+
+
+@pytest.mark.parametrize(
+    "mode", ["visual_lookahead", "tactile_sampling", "tactile_guidance", "naive_fusion", "vital"]
+)
+def test_every_mode_records_its_own_stages(tiny_policy_dir, tmp_path, mode):
+    path = tmp_path / f"{mode}.rrd"
+    policy = _policy(tiny_policy_dir, mode=mode, num_candidates=3, rerun_path=str(path))
+    _run(policy, 8)
+    policy.recording.close()
+    data = read_rrd(path)
+    record = policy.trace[0]
+    assert ("/env0/scores/visual" in data) == (record["visual_scores"] is not None)
+    assert ("/env0/scores/tactile" in data) == (record["tactile_rewards"] is not None)
+    assert ("/env0/imagined/candidates/2" in data) == (mode in ("visual_lookahead", "naive_fusion", "vital"))
+    assert ("/env0/plan/candidates" in data) == (mode != "tactile_guidance")
+    assert len(data["/env0/action"]["frame"]) == 8
