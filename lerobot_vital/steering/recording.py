@@ -8,11 +8,12 @@ One ``.rrd`` file per steered policy, written as it steers (``--policy.rerun_pat
   by the world model; ``imagined/candidates/<i>``: every candidate's imagined verifier-camera frame;
 - ``scores/visual``, ``scores/tactile``: one series per candidate; ``chosen``, ``reward/visual`` (the
   chosen candidate's), ``reward/observed_visual`` (the real frame's), ``reward/edit`` (the tactile reward
-  after each guided DDIM step, the last one logged), ``edit_shift/<dim>``;
+  at the edit's last guided DDIM step), ``edit_shift/<dim>``;
 - ``plan/candidates``, ``plan/anchor``, ``plan/executed``: each candidate's executed chunk as a 3D path, the
   running sum of the first three action dimensions in raw units (the end-effector's path for delta-position
   actions, as in the paper's tasks), the chosen anchor and the chunk actually executed (after the edit);
-- ``action/<dim>``: the executed actions, one per env step; ``phase``: the phase and its objectives.
+- ``action``: the executed actions in raw units, one per env step (a series per dimension); ``phase``: the
+  phase and its objectives.
 
 ``timing_ms/<stage>`` holds the step's timing breakdown. Timelines: ``frame`` counts env steps over the
 whole run (monotonic across episodes), ``episode`` and ``episode_step`` locate a step within its episode.
