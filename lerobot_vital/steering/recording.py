@@ -28,8 +28,10 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from lerobot_vital.verifiers.candidates import frames_uint8
+
 from .codec import PolicyCodec
-from .interfaces import LatentWorldModel, image_keys_of
+from .interfaces import STATE_KEY, LatentWorldModel, image_keys_of
 from .steerer import SteeringResult
 
 #: colours of the paths: candidates, the anchor they were chosen from, the executed (edited) chunk
@@ -39,7 +41,7 @@ CANDIDATE_RGB, ANCHOR_RGB, EXECUTED_RGB = (150, 150, 150), (40, 120, 255), (255,
 def _image(frame: Tensor) -> np.ndarray:
     """(3, H, W) or (W, 3, H, W) window in [0, 1] -> (H, W, 3) uint8 (a window shows its last frame)."""
     frame = frame[-1] if frame.dim() == 4 else frame
-    return (frame.detach().float().clamp(0, 1) * 255).round().byte().permute(1, 2, 0).cpu().numpy()
+    return frames_uint8(frame.detach().float()).transpose(1, 2, 0)
 
 
 def _path(actions: Tensor) -> np.ndarray:
@@ -161,8 +163,7 @@ class SteeringRecording:
         batch, h = executed.shape[:2]
         n = result.candidates.shape[0] // batch if result.candidates is not None else 1
         imagined = self._decode(result.imagined)
-        # the images among the observation's entries (not the state)
-        image_keys = [k for k, v in (raw_observation or {}).items() if v.dim() >= 4 and v.shape[-3] == 3]
+        image_keys = [k for k in raw_observation or {} if k != STATE_KEY]
         if not self._laid_out:
             self._send_layout(image_keys, n, steered=bool(imagined))
             self._laid_out = True
@@ -196,7 +197,7 @@ class SteeringRecording:
                 rows = slice(b * n, (b + 1) * n)
                 for key, frames in imagined.items():
                     self._log_image(f"{env}/imagined/chosen/{key}", frames[rows][chosen])
-                for i, frame in enumerate(imagined.get(self.verifier_camera, torch.empty(0))[rows]):
+                for i, frame in enumerate(imagined[self.verifier_camera][rows]):
                     self._log_image(f"{env}/imagined/candidates/{i}", frame)
             self._log_paths(env, result, executed, b, n, chosen)
         for t in range(h):  # the executed actions, at the env steps they run

@@ -16,6 +16,7 @@ from torch import Tensor, nn
 
 from lerobot_vital.steering.interfaces import VisualVerifier
 from lerobot_vital.verifiers.base import PretrainedVerifierMixin, VerifierConfig
+from lerobot_vital.verifiers.candidates import frames_uint8
 from lerobot_vital.verifiers.task_texts import GOAL_GROUPS, rival_texts
 from lerobot_vital.verifiers.text_encoders import create_open_clip
 
@@ -160,8 +161,7 @@ class RobometerVerifierConfig(VerifierConfig):
 
 def _frames_uint8(frames: Tensor) -> np.ndarray:
     """(T, 3, H, W) float in [0, 1] -> (T, H, W, 3) uint8."""
-    x = frames.detach().float().clamp(0, 1).permute(0, 2, 3, 1).cpu().numpy()
-    return (x * 255.0).round().astype(np.uint8)
+    return frames_uint8(frames.detach().float()).transpose(0, 2, 3, 1)
 
 
 class RobometerVisualVerifier(PretrainedVerifierMixin, VisualVerifier):

@@ -362,6 +362,10 @@ class VitalSteeredPolicy(PreTrainedPolicy):
                 self._tactile.append(frame)
             self._tactile.append(frame)
 
+    def _current(self, history: dict[str, Tensor]) -> dict[str, Tensor]:
+        """The latest observation of the policy's inputs, in raw units."""
+        return self.codec.unnormalize({k: v[:, -1] for k, v in history.items()})
+
     def _raw_observation(
         self, history: dict[str, Tensor], tactile: Tensor | None
     ) -> dict[str, Tensor] | None:
@@ -369,7 +373,7 @@ class VitalSteeredPolicy(PreTrainedPolicy):
         wm = self.world_model
         if wm is None or self.config.mode == "base":
             return None
-        current = self.codec.unnormalize({k: v[:, -1] for k, v in history.items()})
+        current = self._current(history)
         raw = {k: current[k] for k in wm.camera_keys if k in current}
         raw[STATE_KEY] = current[STATE_KEY]
         if wm.tactile_key is not None:
@@ -406,9 +410,7 @@ class VitalSteeredPolicy(PreTrainedPolicy):
         records = self._after_step(result, raw, phases)
         if self.recording is not None:
             # base mode has no world-model observation: the real frames are the policy's own inputs
-            seen = (
-                raw if raw is not None else self.codec.unnormalize({k: v[:, -1] for k, v in history.items()})
-            )
+            seen = raw if raw is not None else self._current(history)
             self.recording.log(result, seen, records, episode=self._resets, episode_step=step)
         self.last_steering = {"history": history, "raw_observation": raw, "phases": phases, "result": result}
         return result.actions
