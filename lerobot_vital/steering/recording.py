@@ -155,11 +155,13 @@ class SteeringRecording:
         records: list[dict],
         episode: int,
         episode_step: int,
+        steps: int | None = None,
     ) -> None:
-        """One steering step: ``records`` are its trace records, one per env (the policy's ``trace``)."""
+        """One steering step: ``records`` are its trace records, one per env (the policy's ``trace``);
+        ``steps``: how many of the chunk's actions run before the next step (None: all of them)."""
         rr, log = self.rr, self.stream.log
         self._set_time(episode, episode_step)
-        executed = self.codec.unnormalize_action(result.actions)  # (B, h, A)
+        executed = self.codec.unnormalize_action(result.actions)[:, :steps]  # (B, steps, A)
         batch, h = executed.shape[:2]
         n = result.candidates.shape[0] // batch if result.candidates is not None else 1
         imagined = self._decode(result.imagined)

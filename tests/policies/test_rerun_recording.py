@@ -78,6 +78,19 @@ def test_base_mode_records_the_policys_own_frames_and_actions(tiny_policy_dir, t
     assert not any(entity.startswith(("/env0/imagined", "/env0/scores")) for entity in data)
 
 
+def test_with_execute_steps_the_recording_holds_the_actions_that_ran(tiny_policy_dir, tmp_path):
+    path = tmp_path / "every4.rrd"
+    policy = _policy(tiny_policy_dir, num_candidates=3, execute_steps=4, rerun_path=str(path))
+    actions = _run(policy, 8)  # two steering steps of 4 executed actions each
+    policy.recording.close()
+    data = read_rrd(path)
+    assert data["/env0/chosen"]["episode_step"] == [0, 4]
+    assert data["/env0/action"]["frame"] == list(range(8))
+    raw = policy.base_postprocessor(torch.cat(actions).float())
+    assert np.allclose(np.array(data["/env0/action"]["Scalars:scalars"]), raw.numpy(), atol=1e-5)
+    assert len(data["/env0/plan/executed"]["LineStrips3D:strips"][-1][0]) == 5  # start + 4 actions
+
+
 def test_an_existing_recording_is_never_overwritten_nor_saved_with_the_policy(tiny_policy_dir, tmp_path):
     path = tmp_path / "steering.rrd"
     path.write_bytes(b"an earlier run")

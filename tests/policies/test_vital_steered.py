@@ -217,6 +217,28 @@ def test_seeded_determinism_and_reset(tiny_policy_dir):
     assert all(torch.equal(a, b) for a, b in zip(first + second, again[0] + again[1], strict=True))
 
 
+def test_execute_steps_runs_the_first_actions_of_each_steered_chunk_then_steers_again(tiny_policy_dir):
+    policy = _policy(tiny_policy_dir, num_candidates=3, execute_steps=3)
+    policy.visual_verifier.score = lambda frames, text: torch.zeros(frames.shape[0])  # no phase switch
+    chunks = []
+    steer = policy.predict_action_chunk
+
+    def keep(batch, noise=None):
+        chunks.append(steer(batch, noise=noise))
+        return chunks[-1]
+
+    policy.predict_action_chunk = keep
+    actions = [policy.select_action(_batch(seed=s)) for s in range(9)]
+    assert len(chunks) == 3 and chunks[0].shape[1] == 8  # whole chunks are steered, 3 actions of each run
+    assert all(torch.equal(actions[3 * i + t], chunks[i][:, t]) for i in range(3) for t in range(3))
+    assert [r["step"] for r in policy.trace] == [0, 3, 6]
+    assert policy._trackers[0].steps_in_phase == 9  # the phase's clock counts executed steps
+    with pytest.raises(ValueError, match="policy.execute_steps=9 is larger"):
+        _policy(tiny_policy_dir, execute_steps=9)
+    with pytest.raises(ValueError, match="policy.execute_steps must be >= 1"):
+        _policy(tiny_policy_dir, execute_steps=0)
+
+
 def test_visuo_tactile_base_and_two_obs_steps(tmp_path, tiny_policy_dir_2obs):
     from toys import make_tiny_diffusion_policy
 

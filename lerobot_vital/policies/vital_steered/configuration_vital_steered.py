@@ -86,6 +86,10 @@ class VitalSteeredConfig(PreTrainedConfig):
             (each draw imagined to the end); its visual score is the mean over the draws. 1 is the paper;
             more estimates the candidate's expected outcome instead of one draw's, at that many times the
             cost of the later chunks.
+        execute_steps: how many actions of each steered chunk run before the policy steers again; None
+            runs the base policy's ``n_action_steps`` (h, the paper's 8). Fewer re-plans more often: each
+            steering step still samples, imagines and edits whole h-action chunks from the current
+            observation, and only the first ``execute_steps`` of the chosen, edited chunk are executed.
         num_inference_steps: DDIM steps for the base sampler and the edit schedule; None keeps the base
             policy's own setting.
         sampling_eta: stochasticity of the DDIM updates of every chunk the steered policy samples from the
@@ -129,6 +133,7 @@ class VitalSteeredConfig(PreTrainedConfig):
     lookahead_noise: str = "independent"
     lookahead_actions: str = "requery"
     lookahead_draws: int = 1
+    execute_steps: int | None = None
     num_inference_steps: int | None = None
     sampling_eta: float = 0.0
 
@@ -171,6 +176,8 @@ class VitalSteeredConfig(PreTrainedConfig):
             )
         if self.lookahead_draws < 1:
             raise ValueError(f"policy.lookahead_draws must be >= 1, got {self.lookahead_draws}")
+        if self.execute_steps is not None and self.execute_steps < 1:
+            raise ValueError(f"policy.execute_steps must be >= 1 or None, got {self.execute_steps}")
         if self.phase_switch_on not in PHASE_SWITCH_SOURCES:
             raise ValueError(
                 f"policy.phase_switch_on={self.phase_switch_on!r} is not one of {list(PHASE_SWITCH_SOURCES)}"

@@ -220,6 +220,11 @@ class VitalSteeredPolicy(PreTrainedPolicy):
         for field_name, (needed, component) in need.items():
             if needed and component is None:
                 raise ValueError(f"policy.mode={cfg.mode!r} needs policy.{field_name}")
+        if cfg.execute_steps is not None and cfg.execute_steps > s.n_action_steps:
+            raise ValueError(
+                f"policy.execute_steps={cfg.execute_steps} is larger than the base policy's "
+                f"n_action_steps={s.n_action_steps}, the chunk each steering step plans"
+            )
         num_steps = self.base.diffusion.num_inference_steps
         if cfg.edit_steps > num_steps:
             raise ValueError(
@@ -362,6 +367,11 @@ class VitalSteeredPolicy(PreTrainedPolicy):
                 self._tactile.append(frame)
             self._tactile.append(frame)
 
+    @property
+    def execute_steps(self) -> int:
+        """Actions of each steered chunk executed before the next steering step."""
+        return self.config.execute_steps or self.sampler.n_action_steps
+
     def _current(self, history: dict[str, Tensor]) -> dict[str, Tensor]:
         """The latest observation of the policy's inputs, in raw units."""
         return self.codec.unnormalize({k: v[:, -1] for k, v in history.items()})
@@ -411,7 +421,9 @@ class VitalSteeredPolicy(PreTrainedPolicy):
         if self.recording is not None:
             # base mode has no world-model observation: the real frames are the policy's own inputs
             seen = raw if raw is not None else self._current(history)
-            self.recording.log(result, seen, records, episode=self._resets, episode_step=step)
+            self.recording.log(
+                result, seen, records, episode=self._resets, episode_step=step, steps=self.execute_steps
+            )
         self.last_steering = {"history": history, "raw_observation": raw, "phases": phases, "result": result}
         return result.actions
 
@@ -467,7 +479,7 @@ class VitalSteeredPolicy(PreTrainedPolicy):
                 else result.visual_informative[b],
                 "timing_ms": result.timing_ms,
             }
-            switched = tracker.update(switch_on[b], self.sampler.n_action_steps)
+            switched = tracker.update(switch_on[b], self.execute_steps)
             record["phase_switch"] = switched
             if switched and vv is not None and b == 0:
                 vv.reset()  # a fresh verifier context per phase
@@ -476,7 +488,7 @@ class VitalSteeredPolicy(PreTrainedPolicy):
             if self.config.trace_path:
                 with open(self.config.trace_path, "a") as f:
                     f.write(json.dumps(record) + "\n")
-        self._step += self.sampler.n_action_steps
+        self._step += self.execute_steps
         t = result.timing_ms
         logger.info(
             "vital_steered[%s] chosen=%s total=%.1fms (sampling %.1f, interleaving %.1f, visual %.1f, "
@@ -493,7 +505,8 @@ class VitalSteeredPolicy(PreTrainedPolicy):
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], noise: Tensor | None = None) -> Tensor:
-        """One action per env from the current chunk; a new steered chunk when the queue is empty."""
+        """One action per env from the current chunk; a new steered chunk when the queue is empty (after
+        ``execute_steps`` actions)."""
         batch = {k: v for k, v in batch.items() if k != ACTION}
         self._enqueue(batch)
         if not self._actions:
@@ -505,7 +518,7 @@ class VitalSteeredPolicy(PreTrainedPolicy):
                     torch.stack(frames, 1) if len(frames) > 1 else frames[0]
                 )
             actions = self.predict_action_chunk(stacked, noise=noise)
-            self._actions.extend(actions.transpose(0, 1))
+            self._actions.extend(actions.transpose(0, 1)[: self.execute_steps])
         return self._actions.popleft()
 
     # ----------------------------------------------------------------------------------------------
