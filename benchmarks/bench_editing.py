@@ -4,7 +4,8 @@ Runs a steered policy (mode ``vital``) in the simulated benchmark. At every stee
 anchor and several edits of it (K re-run DDIM steps, guidance scale lambda; K:0 is plain re-noise and
 denoise, without the tactile gradient) are each executed for one chunk from the same simulator state,
 which is rebuilt by resetting the env with the episode's seed and replaying the executed prefix (the env
-is deterministic). The real contact of each chunk is measured; the episode itself continues with the
+is deterministic). The real contact of each chunk is measured (of its first ``execute_steps`` actions, those
+that run, where the policy executes fewer than a chunk); the episode itself continues with the
 policy's own chunk. Variants share their re-noising noise, so differences are paired.
 
 Per chunk: mean eraser-board force (wiping) or gel force (other tasks), the fraction of steps in the
@@ -149,14 +150,14 @@ def main() -> None:
     size = policy_image_size(policy)
     env, branch_env = VitalSimEnv(args.task, "random", size), VitalSimEnv(args.task, "random", size)
     target = TARGET_CONTACT_STATE[args.task]
-    sampler, steerer = policy.sampler, policy.steerer
+    sampler, steerer, runs = policy.sampler, policy.steerer, policy.execute_steps
     rows, episodes, start_time = [], [], time.perf_counter()
     for e in range(args.episodes):
         seed, goal = args.seed + e, GOALS[args.task][e % 2]
 
         def on_steer(prefix, last, info, e=e, seed=seed, goal=goal):
             result = last["result"]
-            anchor_exec = sampler.executed(result.anchor)
+            anchor_exec = sampler.executed(result.anchor)[:, :runs]
             gen = torch.Generator()
             row = {
                 "episode": e,
@@ -179,7 +180,7 @@ def main() -> None:
                         gen,
                         *spec,
                     )
-                    chunk = sampler.executed(edited)
+                    chunk = sampler.executed(edited)[:, :runs]
                 measured = run_branch(branch_env, seed, goal, prefix, to_raw_actions(post, chunk)).summary(
                     target
                 )

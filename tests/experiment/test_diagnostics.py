@@ -32,6 +32,7 @@ def test_benchmark_flags_override_the_steered_policys_options(tmp_path):
         "--lookahead_actions=planned",
         "--lookahead_draws=3",
         "--sampling_eta=0.0",
+        "--execute_steps=4",
     ]
     overrides = component_overrides(parser.parse_args(flags))
     assert overrides["world_model_path"] == str((tmp_path / "wm").resolve())
@@ -39,6 +40,7 @@ def test_benchmark_flags_override_the_steered_policys_options(tmp_path):
     assert (config.verifier_camera, config.lookahead_noise) == ("observation.images.wrist", "shared")
     assert (config.lookahead_actions, config.lookahead_draws) == ("planned", 3)
     assert overrides["sampling_eta"] == 0.0  # given, so passed on, though it is falsy
+    assert config.execute_steps == 4
     assert component_overrides(parser.parse_args([])) == {}
 
 

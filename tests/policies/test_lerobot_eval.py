@@ -376,6 +376,35 @@ def test_oracle_anchors_follow_the_simulator_and_the_imagined_one_is_vital(compo
         reimagine(CandidateSets.load(bare_path), wm)
 
 
+def test_an_oracle_episode_executing_fewer_actions_steers_again_while_its_branches_run_the_lookahead(
+    components, tmp_path
+):
+    """With ``execute_steps`` below h the oracle's episode (and so the recorded candidate sets) steers
+    every ``execute_steps`` actions, running the first of the anchor's, while each candidate's branch still
+    executes the whole lookahead the world model imagines."""
+    from lerobot_vital.envs.vital_sim_env import VitalSimEnv
+    from lerobot_vital.experiment.bundle import write_bundle
+    from lerobot_vital.experiment.diagnostics import RecordingEnv, load_steered, oracle_episode
+    from lerobot_vital.verifiers.candidates import CandidateSets, CandidateSetWriter
+
+    bundle = write_bundle(tmp_path / "bundle", num_candidates=3, **_parts(components))
+    env = RecordingEnv(VitalSimEnv("wipe", "orange", SIZE, episode_length=16))
+    branch_env = VitalSimEnv("wipe", "orange", SIZE, episode_length=16)
+    look, pre, post = load_steered(str(bundle), "visual_lookahead", execute_steps=4)
+    writer = CandidateSetWriter()
+    episode, records = oracle_episode(
+        env, branch_env, look, pre, post, 7, "orange", "progress", False, candidate_sets=writer
+    )
+    assert episode["steps"] == 16 and [r["step"] for r in records] == [0, 4, 8, 12]
+    sets = CandidateSets.load(writer.build().save(tmp_path / "candidates.npz"))
+    assert sets.steps.tolist() == [0, 4, 8, 12]
+    branches, prefix = sets.branches, np.stack(env.prefix)
+    assert branches.actions.shape == (4, 3, 16, 7)
+    assert branches.complete[0].all() and not branches.complete[-1].any()  # the last ends with the episode
+    for k, r in enumerate(records):  # each step ran the first 4 of its anchor's branch
+        np.testing.assert_allclose(branches.actions[k, r["choice"], :4], prefix[4 * k : 4 * k + 4], atol=1e-6)
+
+
 class _Recorder:
     """Wraps a steerer and keeps its results."""
 
