@@ -657,8 +657,8 @@ def spearman(a, b) -> float:
 def component_overrides(args) -> dict:
     """Policy-config overrides from a benchmark's ``--world_model``, ``--visual_verifier`` and
     ``--tactile_verifier`` (absolute paths), ``--verifier_camera`` (the camera the visual verifier scores),
-    ``--lookahead_noise``, ``--lookahead_actions``, ``--lookahead_draws``, ``--sampling_eta`` and
-    ``--execute_steps`` (each only where given)."""
+    ``--lookahead_noise``, ``--lookahead_actions``, ``--lookahead_draws``, ``--sampling_eta``,
+    ``--noise_scale`` and ``--execute_steps`` (each only where given)."""
     given = {
         "world_model_path": args.world_model,
         "visual_verifier_path": args.visual_verifier,
@@ -667,7 +667,8 @@ def component_overrides(args) -> dict:
     overrides = {k: str(Path(v).resolve()) for k, v in given.items() if v}
     if args.verifier_camera:
         overrides["verifier_camera"] = args.verifier_camera
-    for key in ("lookahead_noise", "lookahead_actions", "lookahead_draws", "sampling_eta", "execute_steps"):
+    keys = ("lookahead_noise", "lookahead_actions", "lookahead_draws", "sampling_eta", "noise_scale")
+    for key in (*keys, "execute_steps"):
         if getattr(args, key, None) is not None:
             overrides[key] = getattr(args, key)
     return overrides
@@ -687,6 +688,7 @@ def write_results(args, seconds: float, episodes: list, summary: dict, steps: li
         "lookahead_actions": args.lookahead_actions,
         "lookahead_draws": args.lookahead_draws,
         "sampling_eta": args.sampling_eta,
+        "noise_scale": args.noise_scale,
         "execute_steps": args.execute_steps,
         "task": args.task,
         "seeds": [args.seed, args.seed + args.episodes - 1],
@@ -791,6 +793,12 @@ def add_common_arguments(parser, default_out: str, episodes: int) -> None:
     )
     parser.add_argument(
         "--sampling_eta", type=float, default=None, help="override the policy's sampling_eta (DDIM eta)"
+    )
+    parser.add_argument(
+        "--noise_scale",
+        type=float,
+        default=None,
+        help="override the policy's noise_scale (the candidates' initial noise standard deviation)",
     )
     parser.add_argument(
         "--execute_steps",

@@ -57,6 +57,7 @@ class RecordCandidatesConfig:
     lookahead_actions: replace the policy's ``lookahead_actions`` (``requery`` or ``planned``).
     lookahead_draws: replace the policy's ``lookahead_draws``.
     sampling_eta: replace the policy's ``sampling_eta`` (stochastic DDIM updates for the candidates).
+    noise_scale: replace the policy's ``noise_scale`` (the candidates' initial noise standard deviation).
     execute_steps: replace the policy's ``execute_steps``: the episode runs that many of the anchor's
         actions before it steers again, while every candidate's branch still executes the whole lookahead
         (what the world model imagines).
@@ -80,6 +81,7 @@ class RecordCandidatesConfig:
     lookahead_actions: str | None = None
     lookahead_draws: int | None = None
     sampling_eta: float | None = None
+    noise_scale: float | None = None
     execute_steps: int | None = None
 
     def __post_init__(self) -> None:

@@ -123,6 +123,7 @@ class Steerer:
         lookahead_noise: str = "independent",
         lookahead_actions: str = "requery",
         lookahead_draws: int = 1,
+        noise_scale: float = 1.0,
         tactile_world_model: LatentWorldModel | None = None,
     ) -> None:
         if mode not in MODES:
@@ -153,6 +154,11 @@ class Steerer:
         if lookahead_draws < 1:
             raise ValueError(f"lookahead_draws must be >= 1, got {lookahead_draws}")
         self.lookahead_draws = lookahead_draws
+        if not noise_scale > 0:
+            raise ValueError(f"noise_scale must be > 0, got {noise_scale}")
+        #: standard deviation of the initial noise a steering step draws its chunks from (not the
+        #: lookahead's later chunks nor the edit's)
+        self.noise_scale = float(noise_scale)
         self.h = sampler.n_action_steps
         self.scheduler = make_edit_scheduler(
             dict(sampler.model.noise_scheduler.config), sampler.num_inference_steps
@@ -320,7 +326,7 @@ class Steerer:
         ref = history[STATE_KEY]
         batch, n, mode = ref.shape[0], self.num_candidates, self.mode
         if noise is None:
-            noise = self.sampler.randn(batch * n, generator, ref.device, ref.dtype)
+            noise = self.sampler.randn(batch * n, generator, ref.device, ref.dtype) * self.noise_scale
         global_cond = self.sampler.global_cond(history)
         sel = self.sampler.executed
 

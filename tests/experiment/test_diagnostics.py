@@ -33,6 +33,7 @@ def test_benchmark_flags_override_the_steered_policys_options(tmp_path):
         "--lookahead_draws=3",
         "--sampling_eta=0.0",
         "--execute_steps=4",
+        "--noise_scale=1.5",
     ]
     overrides = component_overrides(parser.parse_args(flags))
     assert overrides["world_model_path"] == str((tmp_path / "wm").resolve())
@@ -40,7 +41,7 @@ def test_benchmark_flags_override_the_steered_policys_options(tmp_path):
     assert (config.verifier_camera, config.lookahead_noise) == ("observation.images.wrist", "shared")
     assert (config.lookahead_actions, config.lookahead_draws) == ("planned", 3)
     assert overrides["sampling_eta"] == 0.0  # given, so passed on, though it is falsy
-    assert config.execute_steps == 4
+    assert (config.execute_steps, config.noise_scale) == (4, 1.5)
     assert component_overrides(parser.parse_args([])) == {}
 
 

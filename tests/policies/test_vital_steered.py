@@ -615,6 +615,31 @@ def test_sampling_eta_spreads_candidates_from_one_noise_draw(tiny_policy_dir):
         DiffusionSampler(base, eta=-0.5)
 
 
+def test_noise_scale_widens_the_initial_noise_of_the_steering_steps_chunks_only(tiny_policy_dir):
+    noises = {}
+    for mode in ("base", "vital"):
+        for scale in (1.0, 2.0):
+            policy = _policy(tiny_policy_dir, mode=mode, num_candidates=3, noise_scale=scale)
+            calls, sample = [], policy.sampler.sample
+
+            def recorded(cond, noise, generator=None, calls=calls, sample=sample):
+                calls.append(noise.clone())
+                return sample(cond, noise, generator)
+
+            policy.sampler.sample = recorded
+            policy.predict_action_chunk(_batch())
+            noises[mode, scale] = calls
+    # the same seeded draw, scaled: the base mode's chunk and ViTaL's candidates
+    assert torch.allclose(noises["base", 2.0][0], 2 * noises["base", 1.0][0])
+    assert noises["vital", 1.0][0].shape[0] == 3
+    assert torch.allclose(noises["vital", 2.0][0], 2 * noises["vital", 1.0][0])
+    # the lookahead's later chunk is the base policy's own continuation: standard normal noise
+    assert len(noises["vital", 2.0]) == 2
+    assert torch.allclose(noises["vital", 2.0][1], noises["vital", 1.0][1])
+    with pytest.raises(ValueError, match="policy.noise_scale"):
+        VitalSteeredConfig(base_policy_path=str(tiny_policy_dir), noise_scale=0.0, push_to_hub=False)
+
+
 def test_sampling_eta_runs_seeded_in_every_sampling_mode(tiny_policy_dir):
     for mode in ("base", "visual_lookahead", "vital"):
         chunks = [

@@ -98,6 +98,10 @@ class VitalSteeredConfig(PreTrainedConfig):
             once per chunk, so candidates differ by their initial noise only; eta > 0 adds fresh noise at
             every DDIM update from the steering generator (1: DDPM-like ancestral sampling). On the
             simulated wiping task eta = 1 left the candidates no further apart in what they erase.
+        noise_scale: standard deviation of the initial noise each steering step draws its chunks from (the
+            N candidates; the base mode's one chunk). 1 is the base policy's own sampling; above 1 spreads
+            the candidates further apart (a sampling temperature). The lookahead's later chunks, the edit's
+            re-noising and the per-update noise of ``sampling_eta`` keep the standard normal.
         seed: seed of the steering noise; the k-th ``reset()`` after construction (lerobot-eval resets
             before every episode) re-seeds it with ``seed + k``, so a run is reproducible and its episodes
             draw different noise. None draws from torch's global generator.
@@ -136,6 +140,7 @@ class VitalSteeredConfig(PreTrainedConfig):
     execute_steps: int | None = None
     num_inference_steps: int | None = None
     sampling_eta: float = 0.0
+    noise_scale: float = 1.0
 
     seed: int | None = 0
     trace_path: str | None = None
@@ -184,6 +189,8 @@ class VitalSteeredConfig(PreTrainedConfig):
             )
         if not 0.0 <= self.sampling_eta <= 1.0:
             raise ValueError(f"policy.sampling_eta must be in [0, 1], got {self.sampling_eta}")
+        if not self.noise_scale > 0.0:
+            raise ValueError(f"policy.noise_scale must be > 0, got {self.noise_scale}")
         if not 0.0 <= self.phase_threshold <= 1.0:
             raise ValueError(f"policy.phase_threshold must be in [0, 1], got {self.phase_threshold}")
 

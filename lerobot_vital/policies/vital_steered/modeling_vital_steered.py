@@ -192,6 +192,7 @@ class VitalSteeredPolicy(PreTrainedPolicy):
             lookahead_noise=config.lookahead_noise,
             lookahead_actions=config.lookahead_actions,
             lookahead_draws=config.lookahead_draws,
+            noise_scale=config.noise_scale,
             tactile_world_model=self.tactile_world_model,
         )
         self.trace: list[dict] = []
