@@ -654,11 +654,22 @@ def spearman(a, b) -> float:
     return float(spearmanr(a, b).statistic)
 
 
+#: steering options a branch-and-compare benchmark (or the candidate recorder) passes on to the policy as
+#: they are, where given
+POLICY_OPTIONS = (
+    "lookahead_noise",
+    "lookahead_actions",
+    "lookahead_draws",
+    "sampling_eta",
+    "noise_scale",
+    "execute_steps",
+)
+
+
 def component_overrides(args) -> dict:
     """Policy-config overrides from a benchmark's ``--world_model``, ``--visual_verifier`` and
-    ``--tactile_verifier`` (absolute paths), ``--verifier_camera`` (the camera the visual verifier scores),
-    ``--lookahead_noise``, ``--lookahead_actions``, ``--lookahead_draws``, ``--sampling_eta``,
-    ``--noise_scale`` and ``--execute_steps`` (each only where given)."""
+    ``--tactile_verifier`` (absolute paths), ``--verifier_camera`` (the camera the visual verifier scores)
+    and the :data:`POLICY_OPTIONS` (each only where given)."""
     given = {
         "world_model_path": args.world_model,
         "visual_verifier_path": args.visual_verifier,
@@ -667,8 +678,7 @@ def component_overrides(args) -> dict:
     overrides = {k: str(Path(v).resolve()) for k, v in given.items() if v}
     if args.verifier_camera:
         overrides["verifier_camera"] = args.verifier_camera
-    keys = ("lookahead_noise", "lookahead_actions", "lookahead_draws", "sampling_eta", "noise_scale")
-    for key in (*keys, "execute_steps"):
+    for key in POLICY_OPTIONS:
         if getattr(args, key, None) is not None:
             overrides[key] = getattr(args, key)
     return overrides
@@ -684,12 +694,7 @@ def write_results(args, seconds: float, episodes: list, summary: dict, steps: li
         "visual_verifier": args.visual_verifier,
         "tactile_verifier": args.tactile_verifier,
         "verifier_camera": args.verifier_camera,
-        "lookahead_noise": args.lookahead_noise,
-        "lookahead_actions": args.lookahead_actions,
-        "lookahead_draws": args.lookahead_draws,
-        "sampling_eta": args.sampling_eta,
-        "noise_scale": args.noise_scale,
-        "execute_steps": args.execute_steps,
+        **{key: getattr(args, key) for key in POLICY_OPTIONS},
         "task": args.task,
         "seeds": [args.seed, args.seed + args.episodes - 1],
         "seconds": seconds,
