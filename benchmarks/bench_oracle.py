@@ -16,10 +16,12 @@ sampled as usual; each variant then picks the anchor with one scorer
 ``+edit`` then applies ViTaL's tactile edit to the anchor (the policy's K and lambda). The state is rebuilt
 for each candidate by a seeded reset and a replay of the executed prefix (the env is deterministic). The
 episodes run to their end; reported per variant: overall / visual / contact success, final progress, the
-erased share of what contact success needs (wiping), how often the oracle's anchor is the world model's
-choice, how much more real progress over the lookahead it makes, and how well the verifier's scores of
-the real frames rank the candidates by their real progress (wiping: also split at progress 0.3, the
-eraser held over the commanded marks).
+erased share of what contact success needs (wiping), how close a candidate still holding the peg came to
+the commanded hole at the end of its lookahead (insertion: the median over episodes of the closest, and the
+share of episodes in which one came within the alignment tolerance), how often the oracle's anchor is the
+world model's choice, how much more real progress over the lookahead it makes, and how well the
+verifier's scores of the real frames rank the candidates by their real progress (wiping: also split at
+progress 0.3, the eraser held over the commanded marks).
 
     python benchmarks/bench_oracle.py --policy_path=checkpoints/vital_sim/wipe --episodes=20 \\
         --variants=imagined+edit,verifier+edit,progress+edit
@@ -85,6 +87,10 @@ def print_tables(task: str, results: dict) -> None:
     print(f"\n{task}: anchors picked by the world model or by the simulator")
     header = ["variant", "episodes", "overall %", "visual %", "contact %", "final progress", "erased"]
     header += ["same anchor %", "anchor's extra progress"]
+    # insertion: how close to the commanded hole the best held candidate came (the clearance is 0.5 mm)
+    offsets = any("closest_held_offset" in r["summary"] for r in results.values())
+    if offsets:
+        header += ["held candidate's closest to the hole (median mm)", "one within the tolerance %"]
     rows = []
     for variant, r in results.items():
         s = r["summary"]
@@ -95,6 +101,12 @@ def print_tables(task: str, results: dict) -> None:
             [variant, s["n"], *rates, cell(s["progress"], ".3f"), cell(s["erased"], ".3f")]
             + [cell(s.get("same_anchor"), ".0f"), cell(s.get("anchor_gain"), "+.3f")]
         )
+        if offsets:
+            mm = s.get("closest_held_offset")
+            rows[-1] += [
+                cell(None if mm is None else 1000 * mm, ".1f"),
+                cell(s.get("aligned_candidate"), ".0f"),
+            ]
     print_markdown_table(header, rows)
     print("\nthe verifier on the real final frames: does it rank the candidates by their real progress?")
     header = [

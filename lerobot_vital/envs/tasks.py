@@ -309,7 +309,8 @@ class InsertionTask(SimTask):
     """Grasp the peg and insert it into the commanded top hole (1 mm total clearance).
 
     visual success: the first top hole the lifted peg comes near is the commanded one. contact success:
-    the peg is inserted (>= `INSERT_DEPTH` deep) into any hole.
+    the peg is inserted (>= `INSERT_DEPTH` deep) into any hole. `goal_offset` (m): the lateral distance of
+    the peg's bottom from the commanded hole's centre (held or not), the alignment the clearance asks for.
     """
 
     name = "insertion"
@@ -381,7 +382,8 @@ class InsertionTask(SimTask):
         else:
             state = ContactState.NO_CONTACT
         bottom = self.peg_bottom()
-        approach = 1.0 - min(np.linalg.norm(bottom[:2] - self.holes[goal_hole]) / self.start_distance, 1.0)
+        offset = float(np.linalg.norm(bottom[:2] - self.holes[goal_hole]))
+        approach = 1.0 - min(offset / self.start_distance, 1.0)
         depth_goal = depth if hole == goal_hole else 0.0
         progress = 0.7 * approach + 0.3 * min(depth_goal / self.INSERT_DEPTH, 1.0)
         if self.inserted_hole == goal_hole:
@@ -391,6 +393,7 @@ class InsertionTask(SimTask):
             "contact_success": self.inserted_hole is not None,
             "contact_state": int(state),
             "progress": float(np.clip(progress, 0.0, 1.0)),
+            "goal_offset": offset,
         }
 
 

@@ -207,6 +207,7 @@ def lookahead_outcome(
         "held": float(branch.held[-1]),
         "visual_ok": float(bool(info["visual_success"])),
         "erased": float(info.get("erased", float("nan"))),
+        "goal_offset": float(info.get("goal_offset", float("nan"))),
     }
     if cameras:
         out["frames"] = {k: frame_uint8(batch[k]) for k in cameras}
@@ -413,7 +414,10 @@ def summarise_oracle(episodes: list[dict], records: list[dict], stage_progress: 
     oracle scorer also how often its anchor is the world model's and how much more real progress over the
     lookahead it makes, and how well the verifier's scores of the real final frames rank the candidates by
     their real progress (:func:`candidate_ranking`), over all steps and, given ``stage_progress``, split by
-    whether the candidates' median real progress reaches it (:func:`goal_hold_progress`)."""
+    whether the candidates' median real progress reaches it (:func:`goal_hold_progress`); on insertion,
+    the median over episodes of the closest a held candidate came to the commanded hole
+    (``closest_held_offset``, m, :func:`closest_held_offsets`) and the share of episodes in which one came
+    within the task's alignment tolerance (``aligned_candidate``, %)."""
     out: dict = {"n": len(episodes)}
     for key in ("is_success", "visual_success", "contact_success"):
         out[key], out[key + "_se"] = (100 * v for v in mean_se(float(e[key]) for e in episodes))
@@ -427,7 +431,29 @@ def summarise_oracle(episodes: list[dict], records: list[dict], stage_progress: 
             p[r["choice"]] - p[r["imagined_choice"]] for p, r in zip(progress, oracle, strict=True)
         )
         out.update(staged_ranking(oracle, stage_progress))
+        offsets = closest_held_offsets(oracle)
+        if offsets:
+            from lerobot_vital.envs.tasks import InsertionTask
+
+            out["closest_held_offset"] = float(np.median(offsets))
+            out["aligned_candidate"] = 100 * float(np.mean(np.less(offsets, InsertionTask.ALIGN_TOLERANCE)))
     return out
+
+
+def closest_held_offsets(records: list[dict]) -> list[float]:
+    """Per episode (records grouped by their ``episode``; one episode without it): the smallest
+    ``goal_offset`` (m, insertion's peg from the commanded hole's centre) at which any candidate still
+    holding the object ends its real lookahead, over the episode's steering steps (inf where none holds
+    it). Empty where the outcomes carry no offset (the other tasks, runs recorded before it)."""
+    if not records or np.isnan(records[0]["outcomes"][0].get("goal_offset", np.nan)):
+        return []
+    best: dict = {}
+    for r in records:
+        episode = r.get("episode", 0)
+        best[episode] = min(
+            [best.get(episode, np.inf), *(o["goal_offset"] for o in r["outcomes"] if o["held"])]
+        )
+    return [float(v) for v in best.values()]
 
 
 def staged_ranking(records: list[dict], stage_progress: float | None = None) -> dict:

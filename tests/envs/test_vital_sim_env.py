@@ -12,6 +12,7 @@ import pytest
 from lerobot_vital.envs import GOALS, INSTRUCTIONS, TASKS, ContactState, VitalSimEnvConfig, gym_id
 from lerobot_vital.envs.experts import ScriptedExpert, expert_episode, grip_command, validate_quality_mix
 from lerobot_vital.envs.tactile import GEOM_CYLINDER, GelSightRenderer
+from lerobot_vital.envs.tasks import InsertionTask
 from lerobot_vital.envs.vital_sim_env import VitalSimEnv
 
 SMALL = 16  # image side for tests that only need the physics and labels
@@ -146,6 +147,17 @@ def test_contact_labels_track_the_phases(envs):
     assert ContactState.FIRM in wipe
     pipette = run_expert(envs["pipette"], "good", seed=1)["contact_states"]
     assert ContactState.HOLDING in pipette and ContactState.SQUEEZING in pipette
+
+
+def test_insertion_reports_how_far_the_peg_is_from_the_commanded_hole(envs):
+    env = envs["insertion"]
+    _, info = env.reset(seed=1, options={"goal": "left"})
+    # the offset is what the approach term of the progress counts: all of the start distance at first
+    assert info["goal_offset"] == pytest.approx(env.task_logic.start_distance) and info["progress"] < 1e-6
+    good = [info["goal_offset"] for _, info in expert_episode(env, "good", 1, "left")]
+    misaligned = [info["goal_offset"] for _, info in expert_episode(env, "misaligned", 1, "left")]
+    # the good expert ends in the hole, within the alignment tolerance; the misaligned one never comes in it
+    assert good[-1] < InsertionTask.ALIGN_TOLERANCE < min(misaligned)
 
 
 def test_tactile_imprint_grows_with_force():

@@ -11,11 +11,13 @@ from lerobot_vital.experiment.diagnostics import (
     add_common_arguments,
     add_policy_and_expert_arguments,
     append_episodes,
+    closest_held_offsets,
     component_overrides,
     episode_steering,
     erasing_stall,
     load_seed_runs,
     parse_policy_and_expert_arguments,
+    summarise_oracle,
     summarise_stalls,
     write_policy_results,
 )
@@ -139,6 +141,43 @@ def test_saved_runs_merge_in_seed_order_with_their_steps_renumbered(tmp_path):
     (tmp_path / "bad.json").write_text(json.dumps({"episodes": []}))
     with pytest.raises(ValueError, match="bad.json"):
         load_seed_runs([str(tmp_path / "bad.json")])
+
+
+def test_the_oracle_summary_reports_how_close_a_held_candidate_came_to_the_commanded_hole():
+    def outcomes(*candidates):  # (goal_offset m, still held) per candidate, progress rising with the hold
+        return [
+            {"progress": 0.1 * i, "real_score": 0.0, "held": float(held), "visual_ok": 1.0}
+            | {"erased": float("nan"), "goal_offset": offset}
+            for i, (offset, held) in enumerate(candidates)
+        ]
+
+    records = [
+        # episode 0: the candidate that came within 0.5 mm had let go of the peg: it does not count
+        {"episode": 0, "step": 0, "imagined_choice": 0, "choice": 1}
+        | {"outcomes": outcomes((0.02, True), (0.0005, False))},
+        {"episode": 0, "step": 8, "imagined_choice": 1, "choice": 1}
+        | {"outcomes": outcomes((0.03, True), (0.004, True))},
+        {"episode": 1, "step": 0, "imagined_choice": 0, "choice": 1}
+        | {"outcomes": outcomes((0.05, True), (0.001, True))},
+        {"episode": 2, "step": 0, "imagined_choice": 0, "choice": 0}  # never held
+        | {"outcomes": outcomes((0.001, False), (0.002, False))},
+    ]
+    assert closest_held_offsets(records) == [0.004, 0.001, np.inf]
+    episodes = [
+        {"is_success": False, "visual_success": True, "contact_success": False}
+        | {"progress": 0.5, "erased": float("nan"), "steps": 150}
+    ] * 3
+    summary = summarise_oracle(episodes, records)
+    # the median episode's closest; one episode in three had a held candidate within the 1.5 mm tolerance
+    assert summary["closest_held_offset"] == 0.004
+    assert summary["aligned_candidate"] == pytest.approx(100 / 3)
+    # the other tasks' outcomes (and runs recorded before the offset) carry none: nothing is reported
+    for r in records:
+        for o in r["outcomes"]:
+            o["goal_offset"] = float("nan")
+    assert closest_held_offsets(records) == [] and "closest_held_offset" not in summarise_oracle(
+        episodes, records
+    )
 
 
 def test_erasing_stall_finds_the_last_gain_and_reads_the_steering_after_it():
