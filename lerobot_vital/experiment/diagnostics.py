@@ -1091,7 +1091,6 @@ def alignment_episode(env, policy, pre, post, seed: int, goal: str) -> dict:
     if task.name != "insertion":
         raise ValueError(f"alignment_episode: task {task.name!r} has no peg and holes (use insertion)")
     top = {k: v for k, v in task.holes.items() if k.startswith("top")}
-    goal_xy = task.holes[task.GOAL_HOLE[goal]]
     rec: dict = {
         "attempt": None,
         "best_hover": math.inf,
@@ -1110,7 +1109,7 @@ def alignment_episode(env, policy, pre, post, seed: int, goal: str) -> dict:
             ((k, float(np.linalg.norm(bottom[:2] - c))) for k, c in top.items()), key=lambda x: x[1]
         )
         height = float(bottom[2] - scene.FIXTURE_HEIGHT)
-        rec["closest"] = min(rec["closest"], float(np.linalg.norm(bottom[:2] - goal_xy)))
+        rec["closest"] = min(rec["closest"], info["goal_offset"])
         if -0.002 < height < 0.01:
             rec["best_hover"] = min(rec["best_hover"], offset)
         on_fixture = -scene.HOLE_DEPTH - 0.002 < height < 0.002
